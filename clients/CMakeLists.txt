@@ -1,0 +1,6 @@
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/retarget.c)
+  add_executable(retarget-tool retarget.c)
+  set_target_properties(retarget-tool PROPERTIES OUTPUT_NAME retarget)
+  target_link_libraries(retarget-tool PRIVATE retarget)
+  install(TARGETS retarget-tool RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+endif()

@@ -1,0 +1,521 @@
+/* retarget: offline retargeting of a BVH take onto another skeleton.
+ *
+ *   retarget SRC.bvh -o OUT.bvh [--target TGT.bvh [--map MAP]]
+ *            [--scale NAME=F]... [--method edm|rotations] [--iters N]
+ *            [--first-iters N] [--budget-ms X] [--stats STATS.jsonl]
+ *            [--report]
+ *
+ * Exit status: 0 success, 2 bad input (nothing written), 1 other failure.
+ */
+#include <errno.h>
+#include <getopt.h>
+#include <limits.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "rt_bvh.h"
+#include "rt_math.h"
+#include "rt_metrics.h"
+#include "rt_retarget.h"
+
+#ifndef RT_VERSION
+#define RT_VERSION "0.1.0"
+#endif
+
+#define EXIT_BADINPUT 2
+
+static const char usage_text[] =
+	"Usage: retarget SRC.bvh -o OUT.bvh [options]\n"
+	"\n"
+	"Retarget the motion of SRC.bvh onto a target skeleton with the normalized\n"
+	"Euclidean distance matrix method (Bernardin et al., MIG 2017) and write it\n"
+	"as OUT.bvh (the target's joints, in its order, every source frame).\n"
+	"\n"
+	"Target skeleton (default: the source skeleton itself):\n"
+	"  -t, --target TGT.bvh   use TGT.bvh's HIERARCHY; joints matched by name\n"
+	"  -m, --map MAP          joint-name map, one 'SOURCE TARGET' per line\n"
+	"  -s, --scale NAME=F     multiply the length of every bone leaving joint\n"
+	"                         NAME by F (NAME may be a glob: '*ForeArm=1.35');\n"
+	"                         repeatable, applied in order after --target\n"
+	"Method:\n"
+	"      --method edm|rotations  edm (default) or the baseline: local\n"
+	"                         rotation transfer\n"
+	"      --iters N          solver iterations per frame (default 50)\n"
+	"      --first-iters N    iterations for the first frame (default 1000)\n"
+	"      --budget-ms X      per-frame wall-clock deadline, 0 = none (default 5)\n"
+	"Output:\n"
+	"  -o, --output OUT.bvh   the retargeted motion (required)\n"
+	"      --stats FILE       one JSON object per frame (solver figures and the\n"
+	"                         solved joint positions, target joint order)\n"
+	"      --report           print timing and quality, side by side with the\n"
+	"                         rotation-transfer baseline\n"
+	"  -q, --quiet            no progress bar\n"
+	"  -h, --help             this help\n"
+	"  -V, --version          print the version\n"
+	"\n"
+	"Files are written to a temporary name and renamed: a failure never leaves\n"
+	"half a file. Exit status: 0 ok, 2 bad input (nothing written), 1 failure.\n";
+
+typedef struct opts {
+	const char *src, *out, *target, *map, *stats;
+	const char *scales[RT_MAX_JOINTS];
+	int nscales;
+	int report, quiet;
+	rt_retarget_opts ro;
+} opts;
+
+static int bad(const char *fmt, const char *a)
+{
+	fprintf(stderr, "retarget: ");
+	fprintf(stderr, fmt, a);
+	fprintf(stderr, "\nTry 'retarget --help'.\n");
+	return EXIT_BADINPUT;
+}
+
+static int parse_int(const char *s, int *v)
+{
+	char *e;
+	errno = 0;
+	long l = strtol(s, &e, 10);
+	if (!*s || *e || errno || l < 0 || l > INT_MAX)
+		return -1;
+	*v = (int)l;
+	return 0;
+}
+
+static int parse_args(int argc, char **argv, opts *o)
+{
+	enum { O_METHOD = 256, O_ITERS, O_FIRST, O_BUDGET, O_STATS, O_REPORT };
+	static const struct option lo[] = {
+		{"output", required_argument, 0, 'o'},
+		{"target", required_argument, 0, 't'},
+		{"map", required_argument, 0, 'm'},
+		{"scale", required_argument, 0, 's'},
+		{"method", required_argument, 0, O_METHOD},
+		{"iters", required_argument, 0, O_ITERS},
+		{"first-iters", required_argument, 0, O_FIRST},
+		{"budget-ms", required_argument, 0, O_BUDGET},
+		{"stats", required_argument, 0, O_STATS},
+		{"report", no_argument, 0, O_REPORT},
+		{"quiet", no_argument, 0, 'q'},
+		{"help", no_argument, 0, 'h'},
+		{"version", no_argument, 0, 'V'},
+		{0, 0, 0, 0},
+	};
+	memset(o, 0, sizeof *o);
+	rt_retarget_opts_default(&o->ro);
+	int c;
+	opterr = 0;
+	while ((c = getopt_long(argc, argv, ":o:t:m:s:qhV", lo, NULL)) != -1) {
+		switch (c) {
+		case 'o': o->out = optarg; break;
+		case 't': o->target = optarg; break;
+		case 'm': o->map = optarg; break;
+		case 's':
+			if (o->nscales >= RT_MAX_JOINTS)
+				return bad("too many --scale options", "");
+			o->scales[o->nscales++] = optarg;
+			break;
+		case O_METHOD:
+			if (!strcmp(optarg, "edm"))
+				o->ro.method = RT_METHOD_EDM;
+			else if (!strcmp(optarg, "rotations"))
+				o->ro.method = RT_METHOD_ROTATIONS;
+			else
+				return bad("--method: '%s' is not edm or rotations", optarg);
+			break;
+		case O_ITERS:
+			if (parse_int(optarg, &o->ro.iters))
+				return bad("--iters: '%s' is not a non-negative integer", optarg);
+			break;
+		case O_FIRST:
+			if (parse_int(optarg, &o->ro.first_iters))
+				return bad("--first-iters: '%s' is not a non-negative integer", optarg);
+			break;
+		case O_BUDGET: {
+			char *e;
+			errno = 0;
+			double v = strtod(optarg, &e);
+			if (!*optarg || *e || errno || !isfinite(v) || v < 0)
+				return bad("--budget-ms: '%s' is not a non-negative number", optarg);
+			o->ro.budget_ms = v;
+			break;
+		}
+		case O_STATS: o->stats = optarg; break;
+		case O_REPORT: o->report = 1; break;
+		case 'q': o->quiet = 1; break;
+		case 'h': fputs(usage_text, stdout); exit(0);
+		case 'V': printf("retarget (retargetd) %s\n", RT_VERSION); exit(0);
+		case ':': return bad("option '%s' needs an argument", argv[optind - 1]);
+		default: return bad("unknown option '%s'", argv[optind - 1]);
+		}
+	}
+	if (optind >= argc)
+		return bad("%sno source BVH given", "");
+	if (optind + 1 < argc)
+		return bad("unexpected argument '%s'", argv[optind + 1]);
+	o->src = argv[optind];
+	if (!o->out)
+		return bad("%sno output given (-o OUT.bvh)", "");
+	if (o->map && !o->target)
+		return bad("%s--map needs --target", "");
+	return 0;
+}
+
+/* ------------------------------------------------------ atomic output */
+
+typedef struct outfile {
+	char tmp[PATH_MAX];
+	const char *path;
+	FILE *f;
+} outfile;
+
+static int outfile_open(outfile *o, const char *path)
+{
+	o->path = path;
+	int n = snprintf(o->tmp, sizeof o->tmp, "%s.tmpXXXXXX", path);
+	if (n < 0 || (size_t)n >= sizeof o->tmp) {
+		fprintf(stderr, "retarget: %s: path too long\n", path);
+		return -1;
+	}
+	int fd = mkstemp(o->tmp);
+	if (fd < 0) {
+		fprintf(stderr, "retarget: %s: cannot create: %s\n", path, strerror(errno));
+		return -1;
+	}
+	o->f = fdopen(fd, "w");
+	if (!o->f) {
+		close(fd);
+		unlink(o->tmp);
+		fprintf(stderr, "retarget: %s: %s\n", path, strerror(errno));
+		return -1;
+	}
+	return 0;
+}
+
+static void outfile_abort(outfile *o)
+{
+	if (o->f) {
+		fclose(o->f);
+		o->f = NULL;
+		unlink(o->tmp);
+	}
+}
+
+static int outfile_commit(outfile *o)
+{
+	int bad_ = fflush(o->f) != 0 || ferror(o->f) || fsync(fileno(o->f)) != 0;
+	int e = errno;
+	if (fclose(o->f) != 0 && !bad_) {
+		bad_ = 1;
+		e = errno;
+	}
+	o->f = NULL;
+	if (!bad_ && rename(o->tmp, o->path) != 0) {
+		bad_ = 1;
+		e = errno;
+	}
+	if (bad_) {
+		unlink(o->tmp);
+		fprintf(stderr, "retarget: %s: write failed: %s\n", o->path, strerror(e));
+		return -1;
+	}
+	return 0;
+}
+
+/* ------------------------------------------------------------ helpers */
+
+static int cmp_double(const void *a, const void *b)
+{
+	double x = *(const double *)a, y = *(const double *)b;
+	return (x > y) - (x < y);
+}
+
+static double pct(const double *sorted, long n, double q)
+{
+	if (n <= 0)
+		return 0;
+	long i = (long)ceil(q * (double)n) - 1;
+	if (i < 0)
+		i = 0;
+	if (i >= n)
+		i = n - 1;
+	return sorted[i];
+}
+
+static void progress(long i, long n)
+{
+	static int last = -1;
+	int p = (int)(100 * (i + 1) / n);
+	if (p == last)
+		return;
+	last = p;
+	int w = 40, k = p * w / 100;
+	fprintf(stderr, "\r[%.*s%*s] %3d%% %ld/%ld", k,
+		"########################################", w - k, "", p, i + 1, n);
+	if (i + 1 == n)
+		fputc('\n', stderr);
+}
+
+/* Points of the target frame's FK (the pose that is written). */
+static void output_points(const rt_rig *rig, const double *frame,
+			  double (*pos)[3], double (*end)[3], double (*pts)[3])
+{
+	rt_skel_fk(&rig->tgt, frame, pos, NULL, end);
+	rt_rig_tgt_points(rig, (const double(*)[3])pos, (const double(*)[3])end, pts);
+}
+
+static void write_stats_line(FILE *f, long frame, const rt_frame_stats *s,
+			     const rt_rig *rig, const double (*x)[3],
+			     const double *tgt_frame, double (*pos)[3])
+{
+	fprintf(f,
+		"{\"frame\":%ld,\"solve_us\":%.3f,\"iterations\":%d,\"stress\":%.9g,"
+		"\"converged\":%s,\"deadline_hit\":%s,\"flips_repaired\":%d,\"positions\":[",
+		frame, s->solve_us, s->iterations, s->stress,
+		s->converged ? "true" : "false", s->deadline_hit ? "true" : "false",
+		s->flips_repaired);
+	/* joints merged into a point sit on it; a dummy root sits where the
+	 * output FK puts it */
+	rt_skel_fk(&rig->tgt, tgt_frame, pos, NULL, NULL);
+	for (int j = 0; j < rig->tgt.njoints; j++) {
+		int p = rig->joint_pt[j];
+		const double *v = p >= 0 && x ? x[p] : pos[j];
+		fprintf(f, "%s[%.6f,%.6f,%.6f]", j ? "," : "", v[0], v[1], v[2]);
+	}
+	fputs("]}\n", f);
+}
+
+static void print_quality_row(const char *name, double a, double b, int have_b,
+			      const char *fmt)
+{
+	char x[64], y[64];
+	snprintf(x, sizeof x, fmt, a);
+	snprintf(y, sizeof y, fmt, b);
+	printf("  %-34s %14s %14s\n", name, x, have_b ? y : "-");
+}
+
+/* --------------------------------------------------------------- main */
+
+int main(int argc, char **argv)
+{
+	opts o;
+	int rc = parse_args(argc, argv, &o);
+	if (rc)
+		return rc;
+
+	rt_err err;
+	static rt_bvh src;
+	if (rt_bvh_load(o.src, &src, &err)) {
+		fprintf(stderr, "retarget: %s\n", err.msg);
+		return EXIT_BADINPUT;
+	}
+	if (src.nframes < 1) {
+		fprintf(stderr, "retarget: %s: no frames\n", o.src);
+		rt_bvh_free(&src);
+		return EXIT_BADINPUT;
+	}
+
+	static rt_skeleton tgt;
+	int map[RT_MAX_JOINTS];
+	if (o.target) {
+		if (rt_bvh_load_skeleton(o.target, &tgt, &err))
+			goto bad_input;
+		static rt_namemap nm;
+		if (o.map && rt_namemap_load(o.map, &nm, &err))
+			goto bad_input;
+		if (rt_match_joints(&src.skel, &tgt, o.map ? &nm : NULL, o.target, map, &err) < 0)
+			goto bad_input;
+	} else {
+		tgt = src.skel;
+		for (int j = 0; j < tgt.njoints; j++)
+			map[j] = j;
+	}
+	for (int i = 0; i < o.nscales; i++)
+		if (rt_skel_scale_arg(&tgt, o.scales[i], &err) < 0)
+			goto bad_input;
+
+	static rt_rig rig;
+	if (rt_rig_build(&rig, &src.skel, &tgt, map, &err))
+		goto bad_input;
+
+	/* Legs: the two lowest leaves of the source on average over the take. */
+	{
+		double (*acc)[3] = calloc((size_t)rig.np, sizeof *acc);
+		double (*pos)[3] = calloc(RT_MAX_JOINTS, sizeof *pos);
+		double (*end)[3] = calloc(RT_MAX_JOINTS, sizeof *end);
+		double (*pts)[3] = calloc((size_t)rig.np, sizeof *pts);
+		if (!acc || !pos || !end || !pts) {
+			fprintf(stderr, "retarget: out of memory\n");
+			return 1;
+		}
+		int used = 0;
+		for (int f = 0; f < src.nframes; f += 1 + src.nframes / 200, used++) {
+			rt_skel_fk(&src.skel, src.motion + (size_t)f * src.skel.nchannels,
+				   pos, NULL, end);
+			rt_rig_src_points(&rig, (const double(*)[3])pos, (const double(*)[3])end, pts);
+			for (int p = 0; p < rig.np; p++)
+				rt_v3add(acc[p], acc[p], pts[p]);
+		}
+		for (int p = 0; p < rig.np; p++)
+			rt_v3scale(acc[p], acc[p], 1.0 / used);
+		rt_rig_set_reference(&rig, (const double(*)[3])acc);
+		free(acc);
+		free(pos);
+		free(end);
+		free(pts);
+	}
+
+	const int nf = src.nframes, nsc = src.skel.nchannels, ntc = tgt.nchannels;
+	double *out = calloc((size_t)nf * (size_t)ntc, sizeof(double));
+	double *base = o.report && o.ro.method == RT_METHOD_EDM
+			       ? calloc((size_t)ntc, sizeof(double))
+			       : NULL;
+	rt_frame_stats *fs = calloc((size_t)nf, sizeof *fs);
+	double (*pos)[3] = calloc(RT_MAX_JOINTS, sizeof *pos);
+	double (*end)[3] = calloc(RT_MAX_JOINTS, sizeof *end);
+	double (*sp)[3] = calloc((size_t)rig.np, sizeof *sp);
+	double (*op)[3] = calloc((size_t)rig.np, sizeof *op);
+	if (!out || !fs || !pos || !end || !sp || !op || (o.report && o.ro.method == RT_METHOD_EDM && !base)) {
+		fprintf(stderr, "retarget: out of memory\n");
+		return 1;
+	}
+
+	rt_retargeter rt, rtb;
+	if (rt_retargeter_init(&rt, &rig, &o.ro, &err))
+		goto bad_input;
+	rt_retarget_opts bo = o.ro;
+	bo.method = RT_METHOD_ROTATIONS;
+	if (base && rt_retargeter_init(&rtb, &rig, &bo, &err))
+		goto bad_input;
+
+	rt_metrics mq, mb;
+	if (o.report) {
+		if (rt_metrics_init(&mq, &rig, &err) || (base && rt_metrics_init(&mb, &rig, &err))) {
+			fprintf(stderr, "retarget: %s\n", err.msg);
+			return 1;
+		}
+	}
+
+	outfile so = {0};
+	if (o.stats && outfile_open(&so, o.stats))
+		return 1;
+
+	int show = !o.quiet && isatty(STDERR_FILENO) && nf >= 200;
+	for (long f = 0; f < nf; f++) {
+		const double *sf = src.motion + (size_t)f * (size_t)nsc;
+		double *tf = out + (size_t)f * (size_t)ntc;
+		if (rt_retarget_frame(&rt, sf, tf, &fs[f])) {
+			fprintf(stderr, "retarget: %s: frame %ld: not finite\n", o.src, f);
+			outfile_abort(&so);
+			return EXIT_BADINPUT;
+		}
+		if (so.f)
+			write_stats_line(so.f, f, &fs[f], &rig,
+					 o.ro.method == RT_METHOD_EDM ? (const double(*)[3])rt.x : NULL,
+					 tf, pos);
+		if (o.report) {
+			rt_skel_fk(&src.skel, sf, pos, NULL, end);
+			rt_rig_src_points(&rig, (const double(*)[3])pos, (const double(*)[3])end, sp);
+			output_points(&rig, tf, pos, end, op);
+			rt_metrics_add(&mq, (const double(*)[3])sp, (const double(*)[3])op);
+			if (base) {
+				rt_retarget_frame(&rtb, sf, base, NULL);
+				output_points(&rig, base, pos, end, op);
+				rt_metrics_add(&mb, (const double(*)[3])sp, (const double(*)[3])op);
+			}
+		}
+		if (show)
+			progress(f, nf);
+	}
+
+	outfile ob;
+	if (outfile_open(&ob, o.out)) {
+		outfile_abort(&so);
+		return 1;
+	}
+	if (rt_bvh_write(ob.f, &tgt, out, nf, src.frame_time)) {
+		fprintf(stderr, "retarget: %s: write failed\n", o.out);
+		outfile_abort(&ob);
+		outfile_abort(&so);
+		return 1;
+	}
+	if (so.f && outfile_commit(&so)) {
+		outfile_abort(&ob);
+		return 1;
+	}
+	if (outfile_commit(&ob))
+		return 1;
+
+	if (o.report) {
+		double *t = malloc(sizeof(double) * (size_t)nf);
+		double iters = 0, stress = 0;
+		long dl = 0, flips = 0;
+		for (long f = 0; f < nf; f++) {
+			t[f] = o.ro.method == RT_METHOD_EDM ? fs[f].solve_us : fs[f].frame_us;
+			iters += fs[f].iterations;
+			stress += fs[f].stress;
+			dl += fs[f].deadline_hit;
+			flips += fs[f].flips_repaired;
+		}
+		double first = t[0];
+		/* steady state: frames after the first */
+		qsort(t + 1, (size_t)(nf - 1), sizeof(double), cmp_double);
+		long ns = nf - 1;
+		printf("retarget report: %s -> %s (%s)\n", o.src, o.out,
+		       o.ro.method == RT_METHOD_EDM ? "edm" : "rotations");
+		printf("  frames                             %d (%d joints, %d points, %d pairs)\n",
+		       nf, tgt.njoints, rig.np, rig.npairs);
+		printf("  solve time per frame (us)          p50 %.1f  p99 %.1f  max %.1f\n",
+		       pct(t + 1, ns, 0.5), pct(t + 1, ns, 0.99), ns > 0 ? t[nf - 1] : 0.0);
+		printf("  first frame (us)                   %.1f\n", first);
+		printf("  mean iterations                    %.2f\n", iters / nf);
+		printf("  mean stress                        %.6g\n", stress / nf);
+		printf("  deadline hits                      %ld\n", dl);
+		printf("  flips repaired                     %ld\n", flips);
+		rt_quality q, b;
+		rt_metrics_result(&mq, &q);
+		if (base)
+			rt_metrics_result(&mb, &b);
+		else
+			memset(&b, 0, sizeof b);
+		printf("  quality                            %14s %14s\n",
+		       o.ro.method == RT_METHOD_EDM ? "edm" : "rotations",
+		       base ? "rotations" : "");
+		print_quality_row("close-pair error mean", q.close_mean, b.close_mean, !!base, "%.5f");
+		print_quality_row("close-pair error p95", q.close_p95, b.close_p95, !!base, "%.5f");
+		print_quality_row("all-pair error (omega) mean", q.all_mean, b.all_mean, !!base, "%.5f");
+		print_quality_row("all-pair error (omega) p95", q.all_p95, b.all_p95, !!base, "%.5f");
+		print_quality_row("max bone-length error", q.bone_err_max, b.bone_err_max, !!base, "%.2e");
+		print_quality_row("jitter ratio (out / source)", q.jitter_ratio, b.jitter_ratio, !!base, "%.4f");
+		print_quality_row("mirrored-limb frames", (double)q.mirrored_frames,
+				  (double)b.mirrored_frames, !!base, "%.0f");
+		printf("  close-pair samples                 %ld (pairs >= 2 bones apart, source d/tau < 0.1)\n",
+		       q.close_samples);
+		free(t);
+		rt_metrics_free(&mq);
+		if (base)
+			rt_metrics_free(&mb);
+	}
+	if (base)
+		rt_retargeter_free(&rtb);
+	rt_retargeter_free(&rt);
+	rt_rig_free(&rig);
+	rt_bvh_free(&src);
+	free(out);
+	free(base);
+	free(fs);
+	free(pos);
+	free(end);
+	free(sp);
+	free(op);
+	return 0;
+
+bad_input:
+	fprintf(stderr, "retarget: %s\n", err.msg);
+	rt_bvh_free(&src);
+	return EXIT_BADINPUT;
+}

@@ -1,0 +1,107 @@
+#!/usr/bin/env bash
+# End-to-end checks of the retarget command: happy path, --stats, --help,
+# and every bad input the tool must refuse with exit status 2, one message
+# naming the file and line, and nothing written.
+#   test_retarget_cli.sh RETARGET_BIN DATA_DIR
+set -u
+bin=$1
+data=$2
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+pass=0
+fail=0
+ok() { pass=$((pass + 1)); echo "ok   $1"; }
+ko() { fail=$((fail + 1)); echo "FAIL $1"; }
+
+src=$data/cmu-mb_13_29-short.bvh
+frames=$(awk '/^Frames:/{print $2}' "$src")
+
+# --- happy path ---------------------------------------------------------
+if "$bin" "$src" -o "$tmp/out.bvh" --scale '*ForeArm=1.35' --stats "$tmp/s.jsonl" -q \
+    >"$tmp/stdout" 2>"$tmp/stderr"; then ok "retarget runs"; else ko "retarget runs: $(cat "$tmp/stderr")"; fi
+[ -s "$tmp/out.bvh" ] && ok "output written" || ko "output written"
+[ "$(awk '/^Frames:/{print $2}' "$tmp/out.bvh")" = "$frames" ] && ok "every frame" || ko "every frame"
+[ "$(wc -l <"$tmp/s.jsonl")" -eq "$frames" ] && ok "one stats line per frame" || ko "one stats line per frame"
+if python3 - "$tmp/s.jsonl" <<'PY'
+import json, sys, math
+n = 0
+for line in open(sys.argv[1]):
+    o = json.loads(line)
+    for k in ("frame", "solve_us", "iterations", "stress", "converged", "deadline_hit",
+              "flips_repaired", "positions"):
+        assert k in o, k
+    assert o["frame"] == n
+    assert len(o["positions"]) == 31 and all(len(p) == 3 for p in o["positions"])
+    assert all(math.isfinite(v) for p in o["positions"] for v in p)
+    n += 1
+PY
+then ok "stats are JSON with every field"; else ko "stats are JSON with every field"; fi
+ls "$tmp" | grep -q tmp && ko "no temporary files left" || ok "no temporary files left"
+"$bin" --help | grep -q -- "--scale NAME=F" && ok "--help" || ko "--help"
+"$bin" --version | grep -q "retarget" && ok "--version" || ko "--version"
+if "$bin" "$src" -o "$tmp/r.bvh" --report -q --budget-ms 0 | grep -q "close-pair error mean"; then
+  ok "--report"; else ko "--report"; fi
+# a real pair of morphologies through a map
+if "$bin" "$src" -o "$tmp/m.bvh" --target "$data/cmu-3dsmax_131_01-short.bvh" \
+    --map "$data/cmu-mb-to-3dsmax.map" -q 2>"$tmp/stderr"; then
+  grep -q "LeftElbow" "$tmp/m.bvh" && ok "--target with --map" || ko "--target with --map names"
+else ko "--target with --map: $(cat "$tmp/stderr")"; fi
+
+# --- bad input ------------------------------------------------------------
+# expect_bad NAME PATTERN ARGS...: exit 2, stderr matches PATTERN, no output
+expect_bad() {
+  local name=$1 pat=$2
+  shift 2
+  rm -f "$tmp/bad.bvh" "$tmp/bad.jsonl"
+  "$bin" "$@" -o "$tmp/bad.bvh" --stats "$tmp/bad.jsonl" -q >/dev/null 2>"$tmp/err"
+  local rc=$?
+  if [ $rc -ne 2 ]; then ko "$name: exit $rc, want 2 ($(cat "$tmp/err"))"; return; fi
+  if ! grep -Eq -- "$pat" "$tmp/err"; then ko "$name: message '$(cat "$tmp/err")' lacks /$pat/"; return; fi
+  if [ "$(wc -l <"$tmp/err")" -gt 2 ]; then ko "$name: more than one message"; return; fi
+  if [ -e "$tmp/bad.bvh" ] || [ -e "$tmp/bad.jsonl" ] || ls "$tmp" | grep -q 'tmp[A-Za-z0-9]\{6\}'; then
+    ko "$name: something was written"; return; fi
+  ok "$name"
+}
+
+head_lines=$(grep -n '^MOTION' "$src" | cut -d: -f1)
+# Frames says 241, only 10 motion lines
+head -n $((head_lines + 12)) "$src" >"$tmp/trunc.bvh"
+expect_bad "truncated file" "trunc.bvh:.*(truncated|Frames)" "$tmp/trunc.bvh"
+# the count lies the other way
+sed 's/^Frames:.*/Frames: 3/' "$src" >"$tmp/lie.bvh"
+expect_bad "Frames count that lies" "lie.bvh:[0-9]+:" "$tmp/lie.bvh"
+# a NaN in the motion
+awk -v l=$((head_lines + 5)) 'NR==l{$3="nan"}1' "$src" >"$tmp/nan.bvh"
+expect_bad "NaN in motion" "nan.bvh:$((head_lines + 5)):.*nan" "$tmp/nan.bvh"
+awk -v l=$((head_lines + 6)) 'NR==l{$4="1.2.3"}1' "$src" >"$tmp/num.bvh"
+expect_bad "unparsable number" "num.bvh:$((head_lines + 6)):.*1\.2\.3" "$tmp/num.bvh"
+sed '0,/Xrotation/s//Wrotation/' "$src" >"$tmp/chan.bvh"
+expect_bad "unknown channel" "chan.bvh:[0-9]+:.*Wrotation" "$tmp/chan.bvh"
+head -n $((head_lines - 1)) "$src" >"$tmp/nomotion.bvh"
+expect_bad "no MOTION section" "nomotion.bvh.*MOTION" "$tmp/nomotion.bvh"
+python3 - "$tmp/big.bvh" <<'PY'
+import sys
+n = 130
+with open(sys.argv[1], "w") as f:
+    f.write("HIERARCHY\nROOT j0\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n")
+    for i in range(1, n):
+        f.write("JOINT j%d\n{\n OFFSET 0 1 0\n CHANNELS 3 Zrotation Xrotation Yrotation\n" % i)
+    f.write("End Site\n{\n OFFSET 0 1 0\n}\n")
+    f.write("}\n" * n)
+    f.write("MOTION\nFrames: 1\nFrame Time: 0.01\n" + " ".join(["0"] * (3 + 3 * n)) + "\n")
+PY
+expect_bad "more joints than the limit" "big.bvh:[0-9]+:.*(128|limit)" "$tmp/big.bvh"
+expect_bad "missing source file" "nonexistent.bvh" "$tmp/nonexistent.bvh"
+expect_bad "target joints do not match, no map" "cmu-3dsmax_131_01-short.bvh.*--map" \
+  "$src" --target "$data/cmu-3dsmax_131_01-short.bvh"
+expect_bad "--scale that matches no joint" "no joint matches" "$src" --scale 'Tail*=1.2'
+expect_bad "--scale zero factor" "positive" "$src" --scale 'LeftForeArm=0'
+expect_bad "--scale negative factor" "positive" "$src" --scale 'LeftForeArm=-1.35'
+expect_bad "--scale not a number" "not a number" "$src" --scale 'LeftForeArm=big'
+expect_bad "bad --method" "method" "$src" --method magic
+expect_bad "bad --iters" "iters" "$src" --iters -3
+printf 'Hips Hips\nnonsense\n' >"$tmp/bad.map"
+expect_bad "malformed map" "bad.map:2:" "$src" --target "$data/cmu-3dsmax_131_01-short.bvh" --map "$tmp/bad.map"
+
+echo "$pass passed, $fail failed"
+[ "$fail" -eq 0 ]

@@ -1,0 +1,2 @@
+rt_add_test(test_rig ${CMAKE_CURRENT_LIST_DIR}/test_rig.c)
+rt_add_test(test_retarget ${CMAKE_CURRENT_LIST_DIR}/test_retarget.c)

@@ -23,6 +23,9 @@ static double fit(int n, const double (*a)[3], const double (*b)[3],
 int rt_pose_align(const rt_rig *rig, const double (*p)[3], double (*x)[3])
 {
 	const int n = rig->np;
+	/* Uniform weights: weighting the points near the root more
+	 * (omega(root, p)^k, k = 2..16) changed neither the jitter nor the
+	 * contacts measurably. */
 	double cx[3] = {0, 0, 0}, cp[3] = {0, 0, 0};
 	for (int i = 0; i < n; i++) {
 		rt_v3add(cx, cx, x[i]);

@@ -7,6 +7,25 @@
 #include "rt_math.h"
 #include "rt_pose.h"
 
+/* Contact weighting. The paper's weights (eq. 6) depend on the chain only,
+ * so a pair of hands 3 cm apart weighs no more than the same hands a metre
+ * apart, and when the proportions change the hands lose the contact to the
+ * many other pairs that pull on them (measured: with forearms 35% longer
+ * the close-pair error of the paper's weights is 0.035 on the sword slash,
+ * barely better than rotation transfer's 0.039). A pair at least two bones
+ * apart whose normalised distance nd = d/tau is small gets its weight
+ * multiplied by 1 + C exp(-(nd / RT_CONTACT_WIDTH)^2): contacts and near
+ * contacts dominate, pairs far apart keep the paper's weight. The factor
+ * is smooth in nd, so weights never jump from frame to frame. */
+#define RT_CONTACT_WIDTH 0.1
+
+/* A source frame whose points move by more than this fraction of the
+ * longest chain since the previous frame is a cut (a T-pose reference
+ * frame, a jump in the take, a restarted sender): the warm start is kept
+ * but neither predicted nor used as an anchor, and the first-frame
+ * iteration cap applies. */
+#define RT_CUT_FRACTION 0.25
+
 void rt_retarget_opts_default(rt_retarget_opts *o)
 {
 	o->method = RT_METHOD_EDM;
@@ -14,6 +33,18 @@ void rt_retarget_opts_default(rt_retarget_opts *o)
 	o->first_iters = 1000;
 	o->budget_ms = 5.0;
 	o->gtol = 1e-6;
+	o->precondition = 1;
+	o->predict = 1;
+	o->contact_gain = 100;
+	o->temporal = 10;
+}
+
+void rt_retarget_opts_paper(rt_retarget_opts *o)
+{
+	o->precondition = 0;
+	o->predict = 0;
+	o->contact_gain = 0;
+	o->temporal = 0;
 }
 
 int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
@@ -25,29 +56,32 @@ int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
 		r->opt = *o;
 	else
 		rt_retarget_opts_default(&r->opt);
-	if (r->opt.iters < 0 || r->opt.first_iters < 0 ||
-	    !(r->opt.budget_ms >= 0) || !(r->opt.gtol >= 0))
+	const rt_retarget_opts *q = &r->opt;
+	if (q->iters < 0 || q->first_iters < 0 || !(q->budget_ms >= 0) ||
+	    !(q->gtol >= 0) || !(q->contact_gain >= 0) || !(q->temporal >= 0) ||
+	    !isfinite(q->budget_ms) || !isfinite(q->contact_gain) || !isfinite(q->temporal))
 		return rt_err_set(err, RT_ERR_INVALID,
-				  "invalid retarget options (negative iterations, budget or tolerance)");
-	r->wf = calloc((size_t)rig->npairs, sizeof(double));
-	if (!r->wf)
-		return rt_err_set(err, RT_ERR_NOMEM, "out of memory");
-	memcpy(r->wf, rig->w, sizeof(double) * (size_t)rig->npairs);
-	int rc = rt_solver_init(&r->solver, rig->np, r->wf, err);
-	if (rc)
-		return rc;
+				  "invalid retarget options (negative or non-finite iterations, budget, tolerance, contact gain or temporal weight)");
 	r->d = calloc((size_t)rig->npairs, sizeof(double));
+	r->wf = calloc((size_t)rig->npairs, sizeof(double));
 	r->x = calloc((size_t)rig->np, sizeof(double[3]));
 	r->p = calloc((size_t)rig->np, sizeof(double[3]));
 	r->p_prev = calloc((size_t)rig->np, sizeof(double[3]));
 	r->pos = calloc(RT_MAX_JOINTS, sizeof(double[3]));
 	r->end = calloc(RT_MAX_JOINTS, sizeof(double[3]));
 	r->scratch_frame = calloc((size_t)rig->tgt.nchannels + 1, sizeof(double));
-	if (!r->d || !r->x || !r->p || !r->p_prev || !r->pos || !r->end || !r->scratch_frame) {
+	if (!r->d || !r->wf || !r->x || !r->p || !r->p_prev || !r->pos || !r->end ||
+	    !r->scratch_frame) {
 		rt_retargeter_free(r);
 		return rt_err_set(err, RT_ERR_NOMEM, "out of memory for a retargeter");
 	}
-	return 0;
+	memcpy(r->wf, rig->w, sizeof(double) * (size_t)rig->npairs);
+	int rc = rt_solver_init(&r->solver, rig->np, r->wf, err);
+	if (!rc && q->precondition)
+		rc = rt_solver_precondition(&r->solver, 1, q->temporal, err);
+	if (rc)
+		rt_retargeter_free(r);
+	return rc;
 }
 
 void rt_retargeter_free(rt_retargeter *r)
@@ -71,6 +105,25 @@ static int64_t deadline_after(int64_t t0, double ms)
 	if (ms <= 0)
 		return 0;
 	return t0 + (int64_t)(ms * 1e6);
+}
+
+/* This frame's weights: the rig's, times the contact factor. */
+static void frame_weights(rt_retargeter *r)
+{
+	const rt_rig *rig = r->rig;
+	const double c = r->opt.contact_gain;
+	if (c <= 0)
+		return; /* wf stays the rig's weights */
+	const double inv = 1.0 / RT_CONTACT_WIDTH;
+	for (int k = 0; k < rig->npairs; k++) {
+		double w = rig->w[k];
+		if (rig->path_pts[k] >= 3 && rig->tau_tgt[k] > 0) {
+			double nd = r->d[k] / rig->tau_tgt[k] * inv;
+			w *= 1 + c * exp(-nd * nd);
+		}
+		r->wf[k] = w;
+	}
+	rt_solver_set_weights(&r->solver, r->wf);
 }
 
 int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
@@ -99,28 +152,16 @@ int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
 	rt_rig_src_points(rig, (const double(*)[3])r->pos,
 			  (const double(*)[3])r->end, r->p);
 	rt_rig_target_distances(rig, (const double(*)[3])r->p, r->d);
-	{
-		static double C = -1, S = 0.1;
-		if (C < 0) { const char *e = getenv("RT_CW"); C = e ? atof(e) : 0; e = getenv("RT_CS"); S = e ? atof(e) : 0.1; }
-		for (int k = 0; k < rig->npairs; k++) {
-			double nd = rig->tau_tgt[k] > 0 ? r->d[k] / rig->tau_tgt[k] : 1;
-			double fct = rig->path_pts[k] >= 3 ? 1 + C * exp(-(nd / S) * (nd / S)) : 1;
-			r->wf[k] = rig->w[k] * fct;
-		}
-	}
+	frame_weights(r);
 
-	int iters = r->opt.iters;
+	int iters = r->opt.iters, cut = 0;
 	if (r->frames > 0) {
-		/* Warm start: the previous solution (kept aligned to the
-		 * previous source pose, so in the same world frame) moved by
-		 * the source's own motion since then. Exact when the two
-		 * skeletons agree, and first-order right when they do not:
-		 * it leaves the solver only the change of proportions to
-		 * correct, not the whole inter-frame motion. */
+		double jump = 0;
 		for (int q = 0; q < rig->np; q++)
-			for (int i = 0; i < 3; i++)
-				r->x[q][i] += rig->leg_ratio * (r->p[q][i] - r->p_prev[q][i]);
-	} else {
+			jump = fmax(jump, rt_v3dist(r->p[q], r->p_prev[q]));
+		cut = jump > RT_CUT_FRACTION * rig->height_tgt;
+	}
+	if (r->frames == 0) {
 		/* First frame: start from the rotation-transfer pose. It has
 		 * the target's bone lengths and the source's posture, so it is
 		 * in the right basin (never a mirror image). */
@@ -129,6 +170,27 @@ int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
 		rt_rig_tgt_points(rig, (const double(*)[3])r->pos,
 				  (const double(*)[3])r->end, r->x);
 		iters = r->opt.first_iters;
+		rt_solver_set_anchor(&r->solver, NULL, 0);
+	} else if (cut) {
+		iters = r->opt.first_iters;
+		rt_solver_set_anchor(&r->solver, NULL, 0);
+	} else {
+		/* Warm start: the previous solution (kept aligned to the
+		 * previous source pose, so in the same world frame) moved by
+		 * the source's own motion since then. Exact when the two
+		 * skeletons agree, first-order right when they do not: the
+		 * solver is left the change of proportions to correct, not
+		 * the whole inter-frame motion. The same prediction anchors
+		 * the temporal term, which keeps body parts the proportions
+		 * did not change from picking up motion the source does not
+		 * have (jitter). */
+		if (r->opt.predict)
+			for (int q = 0; q < rig->np; q++)
+				for (int i = 0; i < 3; i++)
+					r->x[q][i] += rig->leg_ratio *
+						      (r->p[q][i] - r->p_prev[q][i]);
+		rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x,
+				     r->opt.temporal);
 	}
 	int64_t deadline = deadline_after(t0, r->opt.budget_ms);
 
@@ -144,7 +206,12 @@ int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
 	int limbs = rt_pose_repair_limbs(rig, (const double(*)[3])r->p, r->x);
 	s.flips_repaired += limbs;
 	if (limbs && !info.deadline_hit) {
-		/* settle the repaired limbs, then place the pose again */
+		/* Settle the repaired limbs, then place the pose again. The
+		 * anchor moves to the repaired pose, or it would pull the
+		 * limb back into the mirror image. */
+		if (r->solver.mu > 0)
+			rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x,
+					     r->opt.temporal);
 		rc = rt_solver_solve(&r->solver, r->d, r->x, r->opt.iters,
 				     r->opt.gtol, deadline, &info);
 		if (rc)

@@ -26,9 +26,19 @@ typedef struct rt_retarget_opts {
 	int first_iters;  /* cap for the first frame (default 1000) */
 	double budget_ms; /* wall-clock deadline per frame (default 5) */
 	double gtol;	  /* relative gradient tolerance (default 1e-6) */
+	/* What we add to the paper (README "Beyond the paper"); each can be
+	 * turned off, and rt_retarget_opts_paper turns them all off. */
+	int precondition;    /* Laplacian-preconditioned spectral step (1) */
+	int predict;	     /* warm start moved by the source's motion (1) */
+	double contact_gain; /* C in 1 + C exp(-(d/tau / 0.1)^2) (100) */
+	double temporal;     /* mu of the pull towards the prediction (10) */
 } rt_retarget_opts;
 
 void rt_retarget_opts_default(rt_retarget_opts *o);
+/* The paper's exact method: plain spectral gradient, warm start from the
+ * previous solution as it is, the weights of eq. 6 only (bones boosted,
+ * see rt_rig.c). */
+void rt_retarget_opts_paper(rt_retarget_opts *o);
 
 typedef struct rt_frame_stats {
 	double solve_us; /* time in the solver */
@@ -45,7 +55,7 @@ typedef struct rt_retargeter {
 	rt_retarget_opts opt;
 	rt_solver solver;
 	double *d;	 /* npairs target distances */
-	double *wf;
+	double *wf;	 /* npairs weights of this frame (rig weights x contact) */
 	double (*x)[3];	 /* np solved points (aligned): the warm start */
 	double (*p)[3];	 /* np source points of the current frame */
 	double (*p_prev)[3]; /* and of the previous one */

@@ -201,6 +201,8 @@ int rt_match_joints(const rt_skeleton *src, const rt_skeleton *tgt,
 #define RT_BONE_WEIGHT 10.0
 #endif
 
+#define RT_LIMB_MIN 0.05
+
 static double len_eps(const rt_skeleton *s)
 {
 	double m = 0;
@@ -366,7 +368,13 @@ int rt_rig_build(rt_rig *rig, const rt_skeleton *src, const rt_skeleton *tgt,
 		}
 	(void)total;
 
-	/* Hinges. */
+	/* Hinges: limb joints. Both bones must be at least RT_LIMB_MIN of the
+	 * longest chain: elbows, knees, shoulders, the neck, but not finger
+	 * joints, whose few-millimetre bend directions are not a limb flip
+	 * and are dominated by the hand's orientation. */
+	double longest = 0;
+	for (int k = 0; k < npairs; k++)
+		longest = fmax(longest, rig->tau_tgt[k]);
 	for (int b = 0; b < np; b++) {
 		if (rig->pt_parent[b] < 0 || rig->pt_nchild[b] != 1)
 			continue;
@@ -376,6 +384,9 @@ int rt_rig_build(rt_rig *rig, const rt_skeleton *src, const rt_skeleton *tgt,
 				c = q;
 				break;
 			}
+		if (rig->pt_len_tgt[b] < RT_LIMB_MIN * longest ||
+		    rig->pt_len_tgt[c] < RT_LIMB_MIN * longest)
+			continue;
 		rig->hinge[rig->nhinges][0] = rig->pt_parent[b];
 		rig->hinge[rig->nhinges][1] = b;
 		rig->hinge[rig->nhinges][2] = c;

@@ -89,8 +89,9 @@ typedef struct rt_rig {
 
 	double bone_weight; /* the boost applied to bone pairs (see rt_rig.c) */
 
-	/* Hinges: (a, b, c) with a the parent point of b and c b's only child
-	 * point. Used to detect mirrored limb bends. */
+	/* Limb hinges: (a, b, c) with a the parent point of b and c b's only
+	 * child point, both bones at least 5% of the longest chain. Used to
+	 * detect and repair mirrored limb bends. */
 	int nhinges;
 	int hinge[RT_MAX_POINTS][3];
 

@@ -61,10 +61,11 @@
 #define RT_SPG_MAX_BACKTRACK 20
 
 #define RT_SOLVER_PAD     8 /* doubles: one 64-byte line */
-#define RT_SOLVER_NBLOCKS 5
+#define RT_SOLVER_NBLOCKS 8
 #define RT_SOLVER_MAX_N   46340 /* rt_npairs(n) fits an int */
+#define RT_SOLVER_DEG_MAX 1024  /* stack buffer for the degree pass */
 
-enum { BLK_P0, BLK_P1, BLK_P2, BLK_G, BLK_H };
+enum { BLK_P0, BLK_P1, BLK_P2, BLK_G, BLK_H, BLK_ZG, BLK_ZH, BLK_A };
 
 static int pad_n(int n)
 {
@@ -335,6 +336,191 @@ static double eval_f(int simd, int n, int np, const double *w, const double *d, 
 	return eval_f_scalar(n, np, w, d, p);
 }
 
+/* The optional anchor term mu sum_u |x_u - a_u|^2 (rt_solver_set_anchor),
+ * added to a stress (and gradient) computed by the kernels above. */
+static double anchor_fg(int n, int np, double mu, const double *restrict a,
+                        const double *restrict p, double *restrict g)
+{
+	double f = 0;
+	for (int c = 0; c < 3; c++)
+		for (int u = 0; u < n; u++) {
+			double e = p[c * np + u] - a[c * np + u];
+			f += e * e;
+			if (g)
+				g[c * np + u] += 2 * mu * e;
+		}
+	return mu * f;
+}
+
+static int build_minv(rt_solver *s);
+
+/* wscale: the largest weighted degree sum_v w_uv. */
+static double max_degree(int n, const double *w)
+{
+	double deg[RT_SOLVER_DEG_MAX];
+	double wscale = 0;
+	if (n > RT_SOLVER_DEG_MAX) { /* big problems: O(n^2) scan per row */
+		for (int u = 0; u < n; u++) {
+			double sum = 0;
+			for (int v = 0; v < n; v++)
+				if (v != u)
+					sum += w[u < v ? rt_pair_index(n, u, v)
+					               : rt_pair_index(n, v, u)];
+			wscale = sum > wscale ? sum : wscale;
+		}
+		return wscale;
+	}
+	for (int u = 0; u < n; u++)
+		deg[u] = 0;
+	for (int u = 0, k = 0; u < n; u++)
+		for (int v = u + 1; v < n; v++, k++) {
+			deg[u] += w[k];
+			deg[v] += w[k];
+		}
+	for (int u = 0; u < n; u++)
+		wscale = deg[u] > wscale ? deg[u] : wscale;
+	return wscale;
+}
+
+int rt_solver_set_weights(rt_solver *s, const double *w)
+{
+	if (!s || !w)
+		return RT_ERR_INVALID;
+	for (int k = 0; k < s->npairs; k++)
+		if (!isfinite(w[k]) || w[k] < 0)
+			return RT_ERR_INVALID;
+	const double *old = s->w;
+	s->w = w;
+	s->wscale = max_degree(s->n, w);
+	if (s->minv && build_minv(s)) {
+		s->w = old;
+		s->wscale = max_degree(s->n, old);
+		build_minv(s);
+		return RT_ERR_INVALID;
+	}
+	return 0;
+}
+
+void rt_solver_set_anchor(rt_solver *s, const double (*a)[3], double mu)
+{
+	const int n = s->n, np = pad_n(n);
+	if (!a || !(mu > 0) || !isfinite(mu)) {
+		s->mu = 0;
+		return;
+	}
+	double *A = s->ws + BLK_A * 3 * np;
+	for (int u = 0; u < n; u++)
+		for (int c = 0; c < 3; c++)
+			A[c * np + u] = a[u][c];
+	s->mu = mu;
+}
+
+/* Rebuild M^-1 = (L(w) + mu I + 11^T / n)^-1 from the current weights into
+ * the buffers allocated by rt_solver_precondition. The Laplacian is
+ * singular along the translations (the all-ones vector); the rank-one
+ * term makes M invertible without changing it on mean-free vectors, where
+ * the gradient of the stress lives. O(n^3), no allocation. Returns 0 or
+ * RT_ERR_INVALID when M is not positive definite (a weighted pair graph
+ * that is not connected, and no anchor). */
+static int build_minv(rt_solver *s)
+{
+	const int n = s->n, np = pad_n(n);
+	const double *w = s->w, mu = s->mu_pre;
+	double *m = s->pre_scratch, *col = s->pre_scratch + (size_t)n * n, *inv = s->minv;
+	memset(m, 0, (size_t)n * n * sizeof *m);
+	for (int u = 0, k = 0; u < n; u++)
+		for (int v = u + 1; v < n; v++, k++) {
+			m[u * n + v] -= w[k];
+			m[v * n + u] -= w[k];
+			m[u * n + u] += w[k];
+			m[v * n + v] += w[k];
+		}
+	for (int i = 0; i < n * n; i++)
+		m[i] += 1.0 / n;
+	for (int i = 0; i < n; i++)
+		m[i * n + i] += mu;
+	/* Cholesky in place (lower triangle): M = R R^T */
+	for (int j = 0; j < n; j++) {
+		double dj = m[j * n + j];
+		for (int k = 0; k < j; k++)
+			dj -= m[j * n + k] * m[j * n + k];
+		if (!(dj > 1e-12 * (1.0 + fabs(m[j * n + j]))))
+			return RT_ERR_INVALID;
+		dj = sqrt(dj);
+		m[j * n + j] = dj;
+		for (int i = j + 1; i < n; i++) {
+			double a = m[i * n + j];
+			for (int k = 0; k < j; k++)
+				a -= m[i * n + k] * m[j * n + k];
+			m[i * n + j] = a / dj;
+		}
+	}
+	/* M^-1, column by column: solve R R^T x = e_c */
+	for (int c = 0; c < n; c++) {
+		for (int i = 0; i < n; i++) {
+			double a = i == c ? 1.0 : 0.0;
+			for (int k = 0; k < i; k++)
+				a -= m[i * n + k] * col[k];
+			col[i] = a / m[i * n + i];
+		}
+		for (int i = n - 1; i >= 0; i--) {
+			double a = col[i];
+			for (int k = i + 1; k < n; k++)
+				a -= m[k * n + i] * col[k];
+			col[i] = a / m[i * n + i];
+		}
+		for (int i = 0; i < np; i++)
+			inv[c * np + i] = i < n ? col[i] : 0.0;
+	}
+	return 0;
+}
+
+int rt_solver_precondition(rt_solver *s, int on, double mu, rt_err *err)
+{
+	free(s->minv);
+	free(s->pre_scratch);
+	s->minv = s->pre_scratch = NULL;
+	s->lambda = 0; /* the step's units change */
+	if (!on)
+		return 0;
+	if (!isfinite(mu) || mu < 0)
+		return rt_err_set(err, RT_ERR_INVALID, "preconditioner: mu = %g must be >= 0", mu);
+	const int n = s->n, np = pad_n(n);
+	s->minv = aligned_alloc(64, (size_t)n * (size_t)np * sizeof(double));
+	s->pre_scratch = malloc(((size_t)n * n + (size_t)n) * sizeof(double));
+	if (!s->minv || !s->pre_scratch) {
+		rt_solver_precondition(s, 0, 0, NULL);
+		return rt_err_set(err, RT_ERR_NOMEM, "out of memory for the preconditioner");
+	}
+	s->mu_pre = mu;
+	if (build_minv(s)) {
+		rt_solver_precondition(s, 0, 0, NULL);
+		return rt_err_set(err, RT_ERR_INVALID,
+		                  "preconditioner is singular: the weighted pair graph is not "
+		                  "connected");
+	}
+	return 0;
+}
+
+/* z = M^-1 g for the three coordinate blocks. Column form (z += M^-1[:,j]
+ * g_j; M^-1 is symmetric so a column is a row): the inner loop is a
+ * contiguous axpy that vectorises without reassociating sums. */
+static void apply_minv(int n, int np, const double *restrict minv, const double *restrict g,
+                       double *restrict z)
+{
+	memset(z, 0, 3 * (size_t)np * sizeof *z);
+	for (int j = 0; j < n; j++) {
+		const double *restrict c = minv + (size_t)j * np;
+		const double gx = g[j], gy = g[np + j], gz = g[2 * np + j];
+		double *restrict zx = z, *restrict zy = z + np, *restrict zz = z + 2 * np;
+		for (int i = 0; i < n; i++) {
+			zx[i] += c[i] * gx;
+			zy[i] += c[i] * gy;
+			zz[i] += c[i] * gz;
+		}
+	}
+}
+
 int rt_solver_init(rt_solver *s, int n, const double *w, rt_err *err)
 {
 	if (!s)
@@ -356,16 +542,7 @@ int rt_solver_init(rt_solver *s, int n, const double *w, rt_err *err)
 			                  "(must be finite and >= 0)",
 			                  __FILE__, __LINE__, k, w[k]);
 
-	/* wscale: the largest weighted degree sum_v w_uv. */
-	double wscale = 0;
-	for (int u = 0; u < n; u++) {
-		double sum = 0;
-		for (int v = 0; v < n; v++)
-			if (v != u)
-				sum += w[u < v ? rt_pair_index(n, u, v) : rt_pair_index(n, v, u)];
-		if (sum > wscale)
-			wscale = sum;
-	}
+	const double wscale = max_degree(n, w);
 
 	const size_t bytes = RT_SOLVER_NBLOCKS * 3 * (size_t)pad_n(n) * sizeof(double);
 	double *ws = aligned_alloc(64, bytes); /* a multiple of 64 */
@@ -390,7 +567,11 @@ void rt_solver_free(rt_solver *s)
 	if (!s)
 		return;
 	free(s->ws);
+	free(s->minv);
+	free(s->pre_scratch);
 	s->ws = NULL;
+	s->minv = NULL;
+	s->pre_scratch = NULL;
 }
 
 /* o = a + t b over whole blocks (nb a multiple of RT_SOLVER_PAD, so the
@@ -403,25 +584,31 @@ static void axpy_blocks(int nb, double *restrict o, const double *restrict a, do
 			o[i + j] = a[i + j] + t * b[i + j];
 }
 
-/* Over the points: sum |h|^2, max_u |h_u|^2 and sum g (h - g), that is
- * s^T y / step for s = step g, y = h - g. */
+/* Over the points, for the new gradient h (and zh = M^-1 h, or h itself
+ * without a preconditioner) and the old pair (g, z): max_u |h_u|^2 for the
+ * stop test, z^T (h - g) = s^T y / step for s = step z, y = h - g, and
+ * h^T zh, the next g^T z. */
 static void grad_stats(int n, int np, const double *restrict h, const double *restrict g,
-                       double *hh, double *hmax2, double *gy)
+                       const double *restrict z, const double *restrict zh, double *hmax2,
+                       double *zy, double *hzh)
 {
-	const double *hx = h, *hy = h + np, *hz = h + 2 * np;
-	const double *gx = g, *gyy = g + np, *gz = g + 2 * np;
-	double sum = 0, mx = 0, dot = 0;
+	double mx = 0, dot = 0, hz = 0;
 
+	for (int c = 0; c < 3; c++) {
+		const double *hc = h + c * np, *gc = g + c * np, *zc = z + c * np,
+		             *zhc = zh + c * np;
+		for (int u = 0; u < n; u++) {
+			dot += zc[u] * (hc[u] - gc[u]);
+			hz += hc[u] * zhc[u];
+		}
+	}
 	for (int u = 0; u < n; u++) {
-		double a = hx[u] * hx[u] + hy[u] * hy[u] + hz[u] * hz[u];
-		dot +=
-		    gx[u] * (hx[u] - gx[u]) + gyy[u] * (hy[u] - gyy[u]) + gz[u] * (hz[u] - gz[u]);
-		sum += a;
+		double a = h[u] * h[u] + h[np + u] * h[np + u] + h[2 * np + u] * h[2 * np + u];
 		mx = a > mx ? a : mx;
 	}
-	*hh = sum;
 	*hmax2 = mx;
-	*gy = dot;
+	*zy = dot;
+	*hzh = hz;
 }
 
 int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters, double gtol,
@@ -455,6 +642,9 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 	 * blocks (current, trial): no copies per iteration. */
 	double *P[3] = {s->ws + BLK_P0 * nb, s->ws + BLK_P1 * nb, s->ws + BLK_P2 * nb};
 	double *G = s->ws + BLK_G * nb, *H = s->ws + BLK_H * nb;
+	/* preconditioned gradients; without a preconditioner they are the
+	 * gradients themselves */
+	double *ZG = s->minv ? s->ws + BLK_ZG * nb : G, *ZH = s->minv ? s->ws + BLK_ZH * nb : H;
 	int cur = 0, best_i = 0;
 
 	for (int u = 0; u < n; u++) {
@@ -463,11 +653,13 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 		P[cur][2 * np + u] = x[u][2];
 	}
 
-	const double iw = s->wscale > 0 ? 1 / s->wscale : 1;
+	/* Step units: 1 / wscale plain; 1 preconditioned (the Guttman step is
+	 * 1/2 whatever the weights). */
+	const double iw = s->minv ? 1.0 : s->wscale > 0 ? 1 / s->wscale : 1;
 	const double lmin = RT_SPG_LAMBDA_MIN * iw, lmax = RT_SPG_LAMBDA_MAX * iw;
 	double lambda = s->lambda;
 	if (!(lambda >= lmin && lambda <= lmax))
-		lambda = 0.25 * iw; /* first call: the safe step */
+		lambda = (s->minv ? 0.5 : 0.25) * iw; /* first call: the safe step */
 
 	/* Stop test on the per-point gradient norm, squared. A negative or
 	 * NaN threshold never stops. */
@@ -476,10 +668,16 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 	const double gthr2 = gthr * gthr;
 
 	const int simd = have_avx2();
-	double f = eval_fg(simd, n, np, w, d, P[cur], G);
+	const double mu = s->mu;
+	const double *A = s->ws + BLK_A * nb;
+#define OBJ_FG(T_, H_) (eval_fg(simd, n, np, w, d, (T_), (H_)) + (mu > 0 ? anchor_fg(n, np, mu, A, (T_), (H_)) : 0))
+#define OBJ_F(T_) (eval_f(simd, n, np, w, d, (T_)) + (mu > 0 ? anchor_fg(n, np, mu, A, (T_), NULL) : 0))
+	double f = OBJ_FG(P[cur], G);
+	if (s->minv)
+		apply_minv(n, np, s->minv, G, ZG);
 	double best = f, C = f, Q = 1, gg, gmax2, unused;
 	int iters = 0, evals = 1, converged = 0, deadline_hit = 0;
-	grad_stats(n, np, G, G, &gg, &gmax2, &unused);
+	grad_stats(n, np, G, G, ZG, ZG, &gmax2, &unused, &gg); /* gg = g^T z */
 
 	for (;;) {
 		if (can_converge && gmax2 <= gthr2) {
@@ -492,7 +690,7 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 			deadline_hit = 1;
 			break;
 		}
-		const double gd = -lambda * gg; /* g^T d, d = -lambda g */
+		const double gd = -lambda * gg; /* g^T d, d = -lambda z */
 		if (!(gd < 0))
 			break; /* zero gradient: nowhere to go */
 
@@ -506,9 +704,8 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 		double t = 1, ft;
 		int bt = 0, accepted = 0;
 		for (;;) {
-			axpy_blocks(nb, T, X, -t * lambda, G);
-			ft = bt == 0 ? eval_fg(simd, n, np, w, d, T, H)
-			             : eval_f(simd, n, np, w, d, T);
+			axpy_blocks(nb, T, X, -t * lambda, ZG);
+			ft = bt == 0 ? OBJ_FG(T, H) : OBJ_F(T);
 			evals++;
 			if (ft <= C + RT_SPG_DELTA * t * gd) {
 				accepted = 1;
@@ -531,16 +728,18 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 		if (!accepted)
 			break; /* no decrease at working precision */
 		if (bt > 0) {
-			ft = eval_fg(simd, n, np, w, d, T, H);
+			ft = OBJ_FG(T, H);
 			evals++;
 		}
 		iters++;
 
-		/* Spectral step from s = step g, y = h - g:
-		 * s^T s = step^2 |g|^2, s^T y = step g^T (h - g). */
+		/* Spectral step from s = step z, y = h - g (z = M^-1 g, or g):
+		 * s^T M s = step^2 g^T z, s^T y = step z^T (h - g). */
 		const double step = -t * lambda;
 		double hh, hmax2, gy;
-		grad_stats(n, np, H, G, &hh, &hmax2, &gy);
+		if (s->minv)
+			apply_minv(n, np, s->minv, H, ZH);
+		grad_stats(n, np, H, G, ZG, ZH, &hmax2, &gy, &hh);
 		const double sts = step * step * gg, sty = step * gy;
 		if (sty > 0 && isfinite(sts)) {
 			lambda = sts / sty;
@@ -557,6 +756,9 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 		double *tmp = G;
 		G = H;
 		H = tmp;
+		tmp = ZG;
+		ZG = ZH;
+		ZH = tmp;
 		gg = hh;
 		gmax2 = hmax2;
 		cur = tr;
@@ -567,6 +769,8 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 		}
 	}
 
+#undef OBJ_FG
+#undef OBJ_F
 	s->lambda = lambda;
 	const double *B = P[best_i];
 	for (int u = 0; u < n; u++) {

@@ -39,6 +39,10 @@ typedef struct rt_solver {
 	double *ws;	 /* workspace, owned */
 	double lambda;	 /* spectral step, kept across frames */
 	double wscale;	 /* max over u of sum_v w_uv (for the stop test) */
+	double *minv;	 /* n x n inverse of the preconditioner, or NULL */
+	double mu;	 /* weight of the anchor term, 0: none */
+	double mu_pre;	 /* the anchor weight the preconditioner assumes */
+	double *pre_scratch; /* n x n + n, for rebuilding minv */
 } rt_solver;
 
 /* Bounds on the spectral step (Birgin-Martinez-Raydan safeguards), in units
@@ -51,6 +55,31 @@ typedef struct rt_solver {
  * RT_ERR_INVALID (n < 2, a negative or non-finite weight). */
 int rt_solver_init(rt_solver *s, int n, const double *w, rt_err *err);
 void rt_solver_free(rt_solver *s);
+
+/* Change the objective's weights (same n and pair order; kept by
+ * reference). Recomputes wscale and, when preconditioning is on, the
+ * preconditioner (O(n^3), about 10 us at n = 28). Never allocates. Returns
+ * RT_ERR_INVALID for a negative or non-finite weight or a disconnected pair
+ * graph (the solver then keeps its old weights). */
+int rt_solver_set_weights(rt_solver *s, const double *w);
+
+/* Precondition the spectral gradient with the weighted graph Laplacian of
+ * the objective's weights (on = 0 turns it off): the direction becomes
+ * -lambda M^-1 g with M = L(w) + mu I + 11^T/n, and the spectral step
+ * s^T M s / s^T y (the preconditioned Barzilai-Borwein step). mu is the
+ * weight of the anchor term that will be used (or 0). With M = L(w), the
+ * step lambda = 1/2 is exactly the SMACOF (Guttman) majorization step,
+ * which can only decrease the stress: the safe first step. M^-1 is kept
+ * explicitly (O(n^2) per iteration, a contiguous axpy, about a third of a
+ * stress evaluation) and rebuilt by rt_solver_set_weights. Allocates (setup
+ * only). Returns 0, RT_ERR_NOMEM, or RT_ERR_INVALID (the pair graph is not
+ * connected). */
+int rt_solver_precondition(rt_solver *s, int on, double mu, rt_err *err);
+
+/* Add mu sum_u |x_u - a_u|^2 to the objective (a copied into the
+ * workspace; mu <= 0 or a = NULL removes it). Used as a temporal term: a is
+ * the predicted pose. Never allocates. */
+void rt_solver_set_anchor(rt_solver *s, const double (*a)[3], double mu);
 
 /* Solve from the start X (n x 3, overwritten with the result, which is the
  * best iterate seen). d: npairs target distances. Stops after max_iters

@@ -21,9 +21,6 @@
 #include "rt_metrics.h"
 #include "rt_retarget.h"
 
-#ifndef RT_VERSION
-#define RT_VERSION "0.1.0"
-#endif
 
 #define EXIT_BADINPUT 2
 
@@ -46,6 +43,9 @@ static const char usage_text[] =
 	"      --iters N          solver iterations per frame (default 50)\n"
 	"      --first-iters N    iterations for the first frame (default 1000)\n"
 	"      --budget-ms X      per-frame wall-clock deadline, 0 = none (default 5)\n"
+	"      --paper            the paper's exact solver: plain spectral gradient\n"
+	"                         from the previous solution, eq. 6 weights only (no\n"
+	"                         preconditioner, contact weights or temporal term)\n"
 	"Output:\n"
 	"  -o, --output OUT.bvh   the retargeted motion (required)\n"
 	"      --stats FILE       one JSON object per frame (solver figures and the\n"
@@ -88,7 +88,7 @@ static int parse_int(const char *s, int *v)
 
 static int parse_args(int argc, char **argv, opts *o)
 {
-	enum { O_METHOD = 256, O_ITERS, O_FIRST, O_BUDGET, O_STATS, O_REPORT };
+	enum { O_METHOD = 256, O_ITERS, O_FIRST, O_BUDGET, O_STATS, O_REPORT, O_PAPER };
 	static const struct option lo[] = {
 		{"output", required_argument, 0, 'o'},
 		{"target", required_argument, 0, 't'},
@@ -100,6 +100,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"budget-ms", required_argument, 0, O_BUDGET},
 		{"stats", required_argument, 0, O_STATS},
 		{"report", no_argument, 0, O_REPORT},
+		{"paper", no_argument, 0, O_PAPER},
 		{"quiet", no_argument, 0, 'q'},
 		{"help", no_argument, 0, 'h'},
 		{"version", no_argument, 0, 'V'},
@@ -146,6 +147,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		}
 		case O_STATS: o->stats = optarg; break;
 		case O_REPORT: o->report = 1; break;
+		case O_PAPER: rt_retarget_opts_paper(&o->ro); break;
 		case 'q': o->quiet = 1; break;
 		case 'h': fputs(usage_text, stdout); exit(0);
 		case 'V': printf("retarget (retargetd) %s\n", RT_VERSION); exit(0);
@@ -405,6 +407,8 @@ int main(int argc, char **argv)
 		return 1;
 
 	int show = !o.quiet && isatty(STDERR_FILENO) && nf >= 200;
+	double solved_bone_max = 0, solved_bone_sum = 0;
+	long solved_bone_n = 0;
 	for (long f = 0; f < nf; f++) {
 		const double *sf = src.motion + (size_t)f * (size_t)nsc;
 		double *tf = out + (size_t)f * (size_t)ntc;
@@ -417,6 +421,19 @@ int main(int argc, char **argv)
 			write_stats_line(so.f, f, &fs[f], &rig,
 					 o.ro.method == RT_METHOD_EDM ? (const double(*)[3])rt.x : NULL,
 					 tf, pos);
+		if (o.report && o.ro.method == RT_METHOD_EDM) {
+			/* bones in the solver's own positions, before FK */
+			for (int p = 0; p < rig.np; p++) {
+				int q = rig.pt_parent[p];
+				if (q < 0 || rig.pt_len_tgt[p] <= 0)
+					continue;
+				double e = fabs(rt_v3dist(rt.x[p], rt.x[q]) - rig.pt_len_tgt[p]) /
+					   rig.pt_len_tgt[p];
+				solved_bone_max = fmax(solved_bone_max, e);
+				solved_bone_sum += e;
+				solved_bone_n++;
+			}
+		}
 		if (o.report) {
 			rt_skel_fk(&src.skel, sf, pos, NULL, end);
 			rt_rig_src_points(&rig, (const double(*)[3])pos, (const double(*)[3])end, sp);
@@ -476,6 +493,9 @@ int main(int argc, char **argv)
 		printf("  mean stress                        %.6g\n", stress / nf);
 		printf("  deadline hits                      %ld\n", dl);
 		printf("  flips repaired                     %ld\n", flips);
+		if (solved_bone_n)
+			printf("  solver bone-length error           mean %.2e  max %.2e (before FK)\n",
+			       solved_bone_sum / solved_bone_n, solved_bone_max);
 		rt_quality q, b;
 		rt_metrics_result(&mq, &q);
 		if (base)

@@ -19,12 +19,15 @@
  * is smooth in nd, so weights never jump from frame to frame. */
 #define RT_CONTACT_WIDTH 0.1
 
-/* A source frame whose points move by more than this fraction of the
- * longest chain since the previous frame is a cut (a T-pose reference
- * frame, a jump in the take, a restarted sender): the warm start is kept
- * but neither predicted nor used as an anchor, and the first-frame
- * iteration cap applies. */
-#define RT_CUT_FRACTION 0.25
+/* A frame whose stress comes out more than RT_JUMP times the previous
+ * frame's is solved again as a first frame (from the rotation-transfer
+ * pose, no anchor, the first-frame iteration cap) and the better of the two
+ * solutions is kept. This is what a cut in the take (CMU's T-pose
+ * reference frame, a jump, a restarted sender) needs: the warm start is in
+ * the wrong basin, or the temporal term would drag the pose over many
+ * frames. Measured: no displacement threshold separates CMU 13_29's T-pose
+ * jump (0.20 of the longest chain) from a 30 Hz Bandai kick (0.19). */
+#define RT_JUMP 3.0
 
 void rt_retarget_opts_default(rt_retarget_opts *o)
 {
@@ -32,7 +35,7 @@ void rt_retarget_opts_default(rt_retarget_opts *o)
 	o->iters = 50;
 	o->first_iters = 1000;
 	o->budget_ms = 5.0;
-	o->gtol = 1e-6;
+	o->gtol = 1e-5;
 	o->precondition = 1;
 	o->predict = 1;
 	o->contact_gain = 100;
@@ -67,10 +70,11 @@ int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
 	r->x = calloc((size_t)rig->np, sizeof(double[3]));
 	r->p = calloc((size_t)rig->np, sizeof(double[3]));
 	r->p_prev = calloc((size_t)rig->np, sizeof(double[3]));
+	r->x_keep = calloc((size_t)rig->np, sizeof(double[3]));
 	r->pos = calloc(RT_MAX_JOINTS, sizeof(double[3]));
 	r->end = calloc(RT_MAX_JOINTS, sizeof(double[3]));
 	r->scratch_frame = calloc((size_t)rig->tgt.nchannels + 1, sizeof(double));
-	if (!r->d || !r->wf || !r->x || !r->p || !r->p_prev || !r->pos || !r->end ||
+	if (!r->d || !r->wf || !r->x || !r->p || !r->p_prev || !r->x_keep || !r->pos || !r->end ||
 	    !r->scratch_frame) {
 		rt_retargeter_free(r);
 		return rt_err_set(err, RT_ERR_NOMEM, "out of memory for a retargeter");
@@ -92,6 +96,7 @@ void rt_retargeter_free(rt_retargeter *r)
 	free(r->x);
 	free(r->p);
 	free(r->p_prev);
+	free(r->x_keep);
 	free(r->pos);
 	free(r->end);
 	free(r->scratch_frame);
@@ -126,6 +131,58 @@ static void frame_weights(rt_retargeter *r)
 	rt_solver_set_weights(&r->solver, r->wf);
 }
 
+/* One solve from r->x with the anchor as set, then alignment, root
+ * placement and limb-flip repair (with a settling solve when a limb was
+ * repaired). Accumulates into s. */
+static int solve_step(rt_retargeter *r, int iters, int64_t deadline,
+		      rt_frame_stats *s)
+{
+	const rt_rig *rig = r->rig;
+	rt_solve_info info;
+	int rc = rt_solver_solve(&r->solver, r->d, r->x, iters, r->opt.gtol,
+				 deadline, &info);
+	if (rc)
+		return rc;
+	s->iterations += info.iterations;
+	s->deadline_hit |= info.deadline_hit;
+	s->flips_repaired += rt_pose_align(rig, (const double(*)[3])r->p, r->x);
+	int limbs = rt_pose_repair_limbs(rig, (const double(*)[3])r->p, r->x);
+	s->flips_repaired += limbs;
+	if (limbs && !info.deadline_hit) {
+		/* Settle the repaired limbs, then place the pose again. The
+		 * anchor moves to the repaired pose, or it would pull the
+		 * limb back into the mirror image. */
+		if (r->solver.mu > 0)
+			rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x,
+					     r->opt.temporal);
+		rc = rt_solver_solve(&r->solver, r->d, r->x, r->opt.iters,
+				     r->opt.gtol, deadline, &info);
+		if (rc)
+			return rc;
+		s->iterations += info.iterations;
+		s->deadline_hit |= info.deadline_hit;
+		rt_pose_align(rig, (const double(*)[3])r->p, r->x);
+	}
+	s->stress = info.stress;
+	s->converged = info.converged;
+	return 0;
+}
+
+/* A first frame: start from the rotation-transfer pose. It has the
+ * target's bone lengths and the source's posture, so it is in the right
+ * basin (never a mirror image). No anchor; the first-frame cap. */
+static int solve_cold(rt_retargeter *r, const double *src_frame,
+		      int64_t deadline, rt_frame_stats *s)
+{
+	const rt_rig *rig = r->rig;
+	rt_pose_transfer(rig, src_frame, r->scratch_frame);
+	rt_skel_fk(&rig->tgt, r->scratch_frame, r->pos, NULL, r->end);
+	rt_rig_tgt_points(rig, (const double(*)[3])r->pos,
+			  (const double(*)[3])r->end, r->x);
+	rt_solver_set_anchor(&r->solver, NULL, 0);
+	return solve_step(r, r->opt.first_iters, deadline, s);
+}
+
 int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
 		      double *tgt_frame, rt_frame_stats *st)
 {
@@ -154,26 +211,11 @@ int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
 	rt_rig_target_distances(rig, (const double(*)[3])r->p, r->d);
 	frame_weights(r);
 
-	int iters = r->opt.iters, cut = 0;
-	if (r->frames > 0) {
-		double jump = 0;
-		for (int q = 0; q < rig->np; q++)
-			jump = fmax(jump, rt_v3dist(r->p[q], r->p_prev[q]));
-		cut = jump > RT_CUT_FRACTION * rig->height_tgt;
-	}
+	int64_t deadline = deadline_after(t0, r->opt.budget_ms);
+	int64_t ts = rt_now_ns();
+	int rc;
 	if (r->frames == 0) {
-		/* First frame: start from the rotation-transfer pose. It has
-		 * the target's bone lengths and the source's posture, so it is
-		 * in the right basin (never a mirror image). */
-		rt_pose_transfer(rig, src_frame, r->scratch_frame);
-		rt_skel_fk(&rig->tgt, r->scratch_frame, r->pos, NULL, r->end);
-		rt_rig_tgt_points(rig, (const double(*)[3])r->pos,
-				  (const double(*)[3])r->end, r->x);
-		iters = r->opt.first_iters;
-		rt_solver_set_anchor(&r->solver, NULL, 0);
-	} else if (cut) {
-		iters = r->opt.first_iters;
-		rt_solver_set_anchor(&r->solver, NULL, 0);
+		rc = solve_cold(r, src_frame, deadline, &s);
 	} else {
 		/* Warm start: the previous solution (kept aligned to the
 		 * previous source pose, so in the same world frame) moved by
@@ -191,38 +233,35 @@ int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
 						      (r->p[q][i] - r->p_prev[q][i]);
 		rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x,
 				     r->opt.temporal);
+		rc = solve_step(r, r->opt.iters, deadline, &s);
+		/* a jump, relative to the previous frame and to the scale of
+		 * this one (stress / sum w d^2 below 1e-9 is converged in any
+		 * case) */
+		double scale = 0;
+		for (int k = 0; k < rig->npairs; k++)
+			scale += r->wf[k] * r->d[k] * r->d[k];
+		if (!rc && s.stress > RT_JUMP * r->prev_stress + 1e-9 * scale &&
+		    !s.deadline_hit) {
+			/* keep the warm result while the cold one is tried */
+			memcpy(r->x_keep, r->x, sizeof(double[3]) * (size_t)rig->np);
+			rt_frame_stats cold;
+			memset(&cold, 0, sizeof cold);
+			rc = solve_cold(r, src_frame, deadline, &cold);
+			cold.iterations += s.iterations;
+			cold.flips_repaired += s.flips_repaired;
+			cold.deadline_hit |= s.deadline_hit;
+			if (!rc && s.stress <= cold.stress) {
+				memcpy(r->x, r->x_keep, sizeof(double[3]) * (size_t)rig->np);
+				cold.stress = s.stress;
+				cold.converged = s.converged;
+			}
+			s = cold;
+		}
 	}
-	int64_t deadline = deadline_after(t0, r->opt.budget_ms);
-
-	rt_solve_info info;
-	int64_t ts = rt_now_ns();
-	int rc = rt_solver_solve(&r->solver, r->d, r->x, iters, r->opt.gtol,
-				 deadline, &info);
 	if (rc)
 		return rc;
-	s.iterations = info.iterations;
-	s.deadline_hit = info.deadline_hit;
-	s.flips_repaired = rt_pose_align(rig, (const double(*)[3])r->p, r->x);
-	int limbs = rt_pose_repair_limbs(rig, (const double(*)[3])r->p, r->x);
-	s.flips_repaired += limbs;
-	if (limbs && !info.deadline_hit) {
-		/* Settle the repaired limbs, then place the pose again. The
-		 * anchor moves to the repaired pose, or it would pull the
-		 * limb back into the mirror image. */
-		if (r->solver.mu > 0)
-			rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x,
-					     r->opt.temporal);
-		rc = rt_solver_solve(&r->solver, r->d, r->x, r->opt.iters,
-				     r->opt.gtol, deadline, &info);
-		if (rc)
-			return rc;
-		s.iterations += info.iterations;
-		s.deadline_hit |= info.deadline_hit;
-		rt_pose_align(rig, (const double(*)[3])r->p, r->x);
-	}
+	r->prev_stress = s.stress;
 	s.solve_us = (double)(rt_now_ns() - ts) / 1e3;
-	s.stress = info.stress;
-	s.converged = info.converged;
 
 	rt_pose_rotations(rig, src_frame, (const double(*)[3])r->x, tgt_frame);
 	r->frames++;

@@ -25,7 +25,7 @@ typedef struct rt_retarget_opts {
 	int iters;	  /* iteration cap per frame (default 50) */
 	int first_iters;  /* cap for the first frame (default 1000) */
 	double budget_ms; /* wall-clock deadline per frame (default 5) */
-	double gtol;	  /* relative gradient tolerance (default 1e-6) */
+	double gtol;	  /* relative gradient tolerance (default 1e-5) */
 	/* What we add to the paper (README "Beyond the paper"); each can be
 	 * turned off, and rt_retarget_opts_paper turns them all off. */
 	int precondition;    /* Laplacian-preconditioned spectral step (1) */
@@ -59,6 +59,8 @@ typedef struct rt_retargeter {
 	double (*x)[3];	 /* np solved points (aligned): the warm start */
 	double (*p)[3];	 /* np source points of the current frame */
 	double (*p_prev)[3]; /* and of the previous one */
+	double (*x_keep)[3]; /* the warm solution while a cold one is tried */
+	double prev_stress;  /* eq. 5 of the previous frame */
 	double (*pos)[3]; /* FK scratch, RT_MAX_JOINTS */
 	double (*end)[3];
 	double *scratch_frame; /* tgt.nchannels */

@@ -190,15 +190,18 @@ int rt_match_joints(const rt_skeleton *src, const rt_skeleton *tgt,
 /* ------------------------------------------------------------------- rig */
 
 /* Bone weight boost. With the paper's weights (eq. 6) a bone has omega = 1
- * but shares its two points with ~2n other pairs whose weights sum to
- * roughly n/2; when the denormalised EDM is not exactly Euclidean (any
- * change of proportions makes it so) the residual spreads over the bones
- * too and leaves them several percent off. We multiply the weight of every
- * bone pair by RT_BONE_WEIGHT: bones then behave as near-constraints while
- * the problem stays smooth and well enough conditioned for the spectral
- * step. See README "Bone lengths" for the measurements that chose it. */
+ * but shares its two points with ~2n other pairs; when the denormalised
+ * EDM is not exactly Euclidean (any change of proportions makes it so) the
+ * residual spreads over the bones too and leaves them off by several
+ * percent (measured on the shared takes with forearms 35% longer: mean
+ * 1-3%, max 19-39% for omega = 1). Bones are the one thing we know
+ * exactly, so every bone pair gets RT_BONE_WEIGHT times its weight: they
+ * behave as near-constraints (mean error below 0.1% on the body, see README
+ * "Bone lengths") while the problem stays smooth; the Laplacian
+ * preconditioner absorbs the stiffness this adds. The output's bone
+ * lengths are exact in any case: it is built by forward kinematics. */
 #ifndef RT_BONE_WEIGHT
-#define RT_BONE_WEIGHT 10.0
+#define RT_BONE_WEIGHT 100.0
 #endif
 
 #define RT_LIMB_MIN 0.05

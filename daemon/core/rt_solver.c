@@ -585,11 +585,11 @@ static void axpy_blocks(int nb, double *restrict o, const double *restrict a, do
 }
 
 /* Over the points, for the new gradient h (and zh = M^-1 h, or h itself
- * without a preconditioner) and the old pair (g, z): max_u |h_u|^2 for the
- * stop test, z^T (h - g) = s^T y / step for s = step z, y = h - g, and
+ * without a preconditioner) and the old pair (g, z): max_u |zh_u|^2 for
+ * the stop test, z^T (h - g) = s^T y / step for s = step z, y = h - g, and
  * h^T zh, the next g^T z. */
 static void grad_stats(int n, int np, const double *restrict h, const double *restrict g,
-                       const double *restrict z, const double *restrict zh, double *hmax2,
+                       const double *restrict z, const double *restrict zh, double *zmax2,
                        double *zy, double *hzh)
 {
 	double mx = 0, dot = 0, hz = 0;
@@ -603,10 +603,10 @@ static void grad_stats(int n, int np, const double *restrict h, const double *re
 		}
 	}
 	for (int u = 0; u < n; u++) {
-		double a = h[u] * h[u] + h[np + u] * h[np + u] + h[2 * np + u] * h[2 * np + u];
+		double a = zh[u] * zh[u] + zh[np + u] * zh[np + u] + zh[2 * np + u] * zh[2 * np + u];
 		mx = a > mx ? a : mx;
 	}
-	*hmax2 = mx;
+	*zmax2 = mx;
 	*zy = dot;
 	*hzh = hz;
 }
@@ -661,9 +661,11 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 	if (!(lambda >= lmin && lambda <= lmax))
 		lambda = (s->minv ? 0.5 : 0.25) * iw; /* first call: the safe step */
 
-	/* Stop test on the per-point gradient norm, squared. A negative or
-	 * NaN threshold never stops. */
-	const double gthr = gtol * s->wscale * dscale;
+	/* Stop test on the per-point norm, squared, of the gradient, or with
+	 * a preconditioner of M^-1 g (twice the Guttman step: a displacement,
+	 * so the test is a positional tolerance, gtol * dscale, whatever the
+	 * weights). A negative or NaN threshold never stops. */
+	const double gthr = s->minv ? gtol * dscale : gtol * s->wscale * dscale;
 	const int can_converge = gthr >= 0;
 	const double gthr2 = gthr * gthr;
 
@@ -780,7 +782,8 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 	}
 	info->iterations = iters;
 	info->evaluations = evals;
-	info->stress = best;
+	/* eq. 5 alone, without the anchor term */
+	info->stress = mu > 0 ? eval_f(simd, n, np, w, d, B) : best;
 	info->converged = converged;
 	info->deadline_hit = deadline_hit;
 	return 0;

@@ -27,7 +27,7 @@ static inline int rt_npairs(int n) { return n * (n - 1) / 2; }
 typedef struct rt_solve_info {
 	int iterations;	 /* gradient iterations taken */
 	int evaluations; /* stress evaluations (incl. line-search trials) */
-	double stress;	 /* eq. 5 at the returned X */
+	double stress;	 /* eq. 5 at the returned X (without the anchor term) */
 	int converged;	 /* 1 if the gradient test was met */
 	int deadline_hit; /* 1 if the wall-clock deadline stopped it */
 } rt_solve_info;
@@ -84,7 +84,7 @@ void rt_solver_set_anchor(rt_solver *s, const double (*a)[3], double mu);
 /* Solve from the start X (n x 3, overwritten with the result, which is the
  * best iterate seen). d: npairs target distances. Stops after max_iters
  * iterations, when converged (max_u |grad_u| <= gtol * wscale * dscale,
- * dscale = max d), or once CLOCK_MONOTONIC passes deadline_ns (0: none).
+ * dscale = max d; preconditioned: max_u |(M^-1 grad)_u| <= gtol * dscale), or once CLOCK_MONOTONIC passes deadline_ns (0: none).
  * Never allocates. Safe when s^T y <= 0 (the step falls back to the
  * largest safe one). Returns 0, or RT_ERR_INVALID if X or d is not finite
  * (X is then left as given). */

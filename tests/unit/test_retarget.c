@@ -60,7 +60,7 @@ typedef struct run {
 
 /* Retarget a fixture onto itself with every bone scaled by factor and
  * compare each output joint with factor * the source joint. */
-static void run_scaled(const char *path, const char *scale, double factor, run *r)
+static void run_scaled_opts(const char *path, const char *scale, double factor, int paper, run *r)
 {
 	rt_err err;
 	assert_int_equal(rt_bvh_load(path, &r->src, &err), 0);
@@ -74,6 +74,12 @@ static void run_scaled(const char *path, const char *scale, double factor, run *
 	double H = height_of(&r->src);
 	rt_retarget_opts o;
 	rt_retarget_opts_default(&o);
+	if (paper) {
+		o.predict = 0;
+		o.temporal = 0;
+		o.gtol = 1e-8;
+		o.iters = 200;
+	}
 	o.budget_ms = 0; /* no wall clock in tests: the machine is shared */
 	rt_retargeter rt;
 	assert_int_equal(rt_retargeter_init(&rt, &r->rig, &o, &err), 0);
@@ -110,6 +116,11 @@ static void run_scaled(const char *path, const char *scale, double factor, run *
 	free(eo);
 }
 
+static void run_scaled(const char *path, const char *scale, double factor, run *r)
+{
+	run_scaled_opts(path, scale, factor, 0, r);
+}
+
 static void run_free(run *r)
 {
 	rt_rig_free(&r->rig);
@@ -125,6 +136,22 @@ static void test_identity(void **state)
 		run_scaled(fixtures[i], NULL, 1.0, &r);
 		print_message("%s: max joint error %.3g H, bone error %.2g\n", fixtures[i],
 			      r.max_err, r.bone_err);
+		assert_true(r.max_err < 1e-3);
+		assert_true(r.bone_err < 1e-9);
+		run_free(&r);
+	}
+}
+
+/* Without the predicted warm start (and its anchor) the solver has the
+ * whole inter-frame motion to recover from the previous solution: this
+ * exercises the solve itself, to a tight tolerance. */
+static void test_identity_unpredicted(void **state)
+{
+	(void)state;
+	for (size_t i = 0; i < sizeof fixtures / sizeof *fixtures; i++) {
+		run r;
+		run_scaled_opts(fixtures[i], NULL, 1.0, 1, &r);
+		print_message("%s (no prediction): max joint error %.3g H\n", fixtures[i], r.max_err);
 		assert_true(r.max_err < 1e-3);
 		assert_true(r.bone_err < 1e-9);
 		run_free(&r);
@@ -261,6 +288,7 @@ int main(void)
 {
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_identity),
+		cmocka_unit_test(test_identity_unpredicted),
 		cmocka_unit_test(test_uniform_scale),
 		cmocka_unit_test(test_bvh_output_roundtrip),
 		cmocka_unit_test(test_nan_frame_rejected),

@@ -237,32 +237,48 @@ void rt_pose_rotations(const rt_rig *rig, const double *src_frame,
 		rt_qmul(base, Gp, sf.loc[sj]);
 		rt_qnormalize(base);
 
-		/* aims: child bones that are EDM edges */
-		double rest[RT_MAX_JOINTS + 1][3], aim[RT_MAX_JOINTS + 1][3];
-		double wt[RT_MAX_JOINTS + 1];
-		int aim_pt[RT_MAX_JOINTS + 1];
+		/* aims: the EDM edges leaving this joint, its own child bones
+		 * and those of zero-length children that sit on it (CMU's
+		 * Hips -> LHipJoint -> LeftUpLeg): a rest vector in our frame
+		 * (through the merged joints' source rotations) and where the
+		 * solve put its end */
+		double rest[RT_MAX_POINTS][3], aim[RT_MAX_POINTS][3];
+		double wt[RT_MAX_POINTS];
+		int aim_pt[RT_MAX_POINTS];
 		int na = 0;
-		for (int k = j + 1; k < t->njoints; k++) {
-			if (t->joints[k].parent != j)
-				continue;
-			int pk = rig->joint_pt[k];
-			if (pk < 0 || rig->pt_joint[pk] != k)
-				continue; /* merged: it sits on us */
-			rt_v3copy(rest[na], t->joints[k].offset);
-			rt_v3sub(aim[na], x[pk], P[j]);
-			aim_pt[na] = pk;
-			na++;
-		}
-		if (J->has_end) {
-			int pe = -1;
-			for (int q = 0; q < rig->np; q++)
-				if (rig->pt_end[q] && rig->pt_joint[q] == j)
-					pe = q;
-			if (pe >= 0) {
-				rt_v3copy(rest[na], J->end_offset);
-				rt_v3sub(aim[na], x[pe], P[j]);
-				aim_pt[na] = pe;
-				na++;
+		int stk[RT_MAX_JOINTS];
+		double stq[RT_MAX_JOINTS][4];
+		int ns = 1;
+		stk[0] = j;
+		rt_qident(stq[0]);
+		while (ns > 0) {
+			ns--;
+			const int m = stk[ns];
+			double qm[4];
+			rt_qcopy(qm, stq[ns]);
+			const rt_joint *M = &t->joints[m];
+			if (M->has_end) {
+				for (int q = 0; q < rig->np; q++)
+					if (rig->pt_end[q] && rig->pt_joint[q] == m) {
+						rt_qrot(rest[na], qm, M->end_offset);
+						rt_v3sub(aim[na], x[q], P[j]);
+						aim_pt[na++] = q;
+					}
+			}
+			for (int k = m + 1; k < t->njoints; k++) {
+				if (t->joints[k].parent != m)
+					continue;
+				int pk = rig->joint_pt[k];
+				if (pk >= 0 && rig->pt_joint[pk] == k) {
+					rt_qrot(rest[na], qm, t->joints[k].offset);
+					rt_v3sub(aim[na], x[pk], P[j]);
+					aim_pt[na++] = pk;
+				} else if (pk >= 0 && ns < RT_MAX_JOINTS) {
+					/* merged: look through it */
+					stk[ns] = k;
+					rt_qmul(stq[ns], qm, sf.loc[rig->map[k]]);
+					ns++;
+				}
 			}
 		}
 

@@ -175,10 +175,16 @@ static int solve_cold(rt_retargeter *r, const double *src_frame,
 		      int64_t deadline, rt_frame_stats *s)
 {
 	const rt_rig *rig = r->rig;
-	rt_pose_transfer(rig, src_frame, r->scratch_frame);
-	rt_skel_fk(&rig->tgt, r->scratch_frame, r->pos, NULL, r->end);
-	rt_rig_tgt_points(rig, (const double(*)[3])r->pos,
-			  (const double(*)[3])r->end, r->x);
+	double tp[RT_MAX_JOINTS][3], te[RT_MAX_JOINTS][3];
+	if (src_frame) {
+		rt_pose_transfer(rig, src_frame, r->scratch_frame);
+		rt_skel_fk(&rig->tgt, r->scratch_frame, tp, NULL, te);
+		rt_rig_tgt_points(rig, (const double(*)[3])tp, (const double(*)[3])te, r->x);
+	} else {
+		/* positions only: the source pose, scaled as the root will be */
+		for (int q = 0; q < rig->np; q++)
+			rt_v3scale(r->x[q], r->p[q], rig->leg_ratio);
+	}
 	rt_solver_set_anchor(&r->solver, NULL, 0);
 	return solve_step(r, r->opt.first_iters, deadline, s);
 }
@@ -187,14 +193,13 @@ int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
 		      double *tgt_frame, rt_frame_stats *st)
 {
 	const rt_rig *rig = r->rig;
-	int64_t t0 = rt_now_ns();
-	rt_frame_stats s;
-	memset(&s, 0, sizeof s);
 	for (int c = 0; c < rig->src.nchannels; c++)
 		if (!isfinite(src_frame[c]))
 			return RT_ERR_INVALID;
-
 	if (r->opt.method == RT_METHOD_ROTATIONS) {
+		int64_t t0 = rt_now_ns();
+		rt_frame_stats s;
+		memset(&s, 0, sizeof s);
 		rt_pose_transfer(rig, src_frame, tgt_frame);
 		s.converged = 1;
 		s.frame_us = (double)(rt_now_ns() - t0) / 1e3;
@@ -203,11 +208,28 @@ int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
 		r->frames++;
 		return 0;
 	}
+	rt_skel_fk(&rig->src, src_frame, r->pos, NULL, r->end);
+	return rt_retarget_pose(r, (const double(*)[3])r->pos,
+				(const double(*)[3])r->end, src_frame, tgt_frame, st);
+}
+
+int rt_retarget_pose(rt_retargeter *r, const double (*pos)[3],
+		     const double (*end)[3], const double *src_frame,
+		     double *tgt_frame, rt_frame_stats *st)
+{
+	const rt_rig *rig = r->rig;
+	int64_t t0 = rt_now_ns();
+	rt_frame_stats s;
+	memset(&s, 0, sizeof s);
+	if (r->opt.method != RT_METHOD_EDM)
+		return RT_ERR_INVALID; /* rotation transfer needs rotations */
+	for (int j = 0; j < rig->src.njoints; j++)
+		for (int i = 0; i < 3; i++)
+			if (!isfinite(pos[j][i]) || (end && !isfinite(end[j][i])))
+				return RT_ERR_INVALID;
 
 	memcpy(r->p_prev, r->p, sizeof(double[3]) * (size_t)rig->np);
-	rt_skel_fk(&rig->src, src_frame, r->pos, NULL, r->end);
-	rt_rig_src_points(rig, (const double(*)[3])r->pos,
-			  (const double(*)[3])r->end, r->p);
+	rt_rig_src_points(rig, pos, end ? end : pos, r->p);
 	rt_rig_target_distances(rig, (const double(*)[3])r->p, r->d);
 	frame_weights(r);
 

@@ -80,4 +80,15 @@ void rt_retargeter_reset(rt_retargeter *r);
 int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
 		      double *tgt_frame, rt_frame_stats *st);
 
+/* The same from source joint positions (rig->src.njoints, indexed by
+ * source joint) and End Site positions (the same indexing; NULL when the
+ * source has no End Site points), as a live stream delivers them.
+ * src_frame, the source's channels, may be NULL: the twist of the root and
+ * of end effectors then comes from the rest pose instead of the source,
+ * and a cut restarts from the source pose rather than the rotation-transfer
+ * pose. Only RT_METHOD_EDM (RT_ERR_INVALID otherwise, and for NaN/Inf). */
+int rt_retarget_pose(rt_retargeter *r, const double (*pos)[3],
+		     const double (*end)[3], const double *src_frame,
+		     double *tgt_frame, rt_frame_stats *st);
+
 #endif

@@ -210,6 +210,71 @@ static void test_bvh_output_roundtrip(void **state)
 	run_free(&r);
 }
 
+/* A live stream delivers positions only: retargeting them must give the
+ * pose the channels give, up to the twists it cannot know (which do not
+ * move joints). */
+static void test_positions_only(void **state)
+{
+	(void)state;
+	rt_bvh src;
+	rt_err err;
+	assert_int_equal(rt_bvh_load(fixtures[0], &src, &err), 0);
+	rt_skeleton tgt = src.skel;
+	assert_true(rt_skel_scale_arg(&tgt, "*ForeArm=1.35", &err) > 0);
+	int map[RT_MAX_JOINTS];
+	for (int j = 0; j < RT_MAX_JOINTS; j++)
+		map[j] = j;
+	rt_rig rig;
+	assert_int_equal(rt_rig_build(&rig, &src.skel, &tgt, map, &err), 0);
+	double H = height_of(&src);
+	rt_retarget_opts o;
+	rt_retarget_opts_default(&o);
+	o.budget_ms = 0;
+	rt_retargeter a, b;
+	assert_int_equal(rt_retargeter_init(&a, &rig, &o, &err), 0);
+	assert_int_equal(rt_retargeter_init(&b, &rig, &o, &err), 0);
+	const int nc = tgt.nchannels;
+	double *fa = calloc((size_t)nc, sizeof(double)), *fb = calloc((size_t)nc, sizeof(double));
+	double(*pos)[3] = calloc(RT_MAX_JOINTS, sizeof *pos);
+	double(*end)[3] = calloc(RT_MAX_JOINTS, sizeof *end);
+	double(*pa)[3] = calloc(RT_MAX_JOINTS, sizeof *pa);
+	double(*pb)[3] = calloc(RT_MAX_JOINTS, sizeof *pb);
+	double worst = 0;
+	for (int f = 0; f < src.nframes; f++) {
+		const double *sf = src.motion + (size_t)f * src.skel.nchannels;
+		assert_int_equal(rt_retarget_frame(&a, sf, fa, NULL), 0);
+		rt_skel_fk(&src.skel, sf, pos, NULL, end);
+		assert_int_equal(rt_retarget_pose(&b, (const double(*)[3])pos, (const double(*)[3])end,
+						  NULL, fb, NULL), 0);
+		rt_skel_fk(&tgt, fa, pa, NULL, NULL);
+		rt_skel_fk(&tgt, fb, pb, NULL, NULL);
+		for (int j = 0; j < tgt.njoints; j++)
+			worst = fmax(worst, rt_v3dist(pa[j], pb[j]) / H);
+	}
+	print_message("positions-only vs channels: max joint difference %.3g H\n", worst);
+	assert_true(worst < 0.01);
+	/* the baseline needs rotations */
+	rt_retargeter c;
+	o.method = RT_METHOD_ROTATIONS;
+	assert_int_equal(rt_retargeter_init(&c, &rig, &o, &err), 0);
+	assert_int_equal(rt_retarget_pose(&c, (const double(*)[3])pos, NULL, NULL, fb, NULL),
+			 RT_ERR_INVALID);
+	pos[3][1] = NAN;
+	assert_int_equal(rt_retarget_pose(&b, (const double(*)[3])pos, NULL, NULL, fb, NULL),
+			 RT_ERR_INVALID);
+	rt_retargeter_free(&a);
+	rt_retargeter_free(&b);
+	rt_retargeter_free(&c);
+	rt_rig_free(&rig);
+	rt_bvh_free(&src);
+	free(fa);
+	free(fb);
+	free(pos);
+	free(end);
+	free(pa);
+	free(pb);
+}
+
 static void test_nan_frame_rejected(void **state)
 {
 	(void)state;
@@ -291,6 +356,7 @@ int main(void)
 		cmocka_unit_test(test_identity_unpredicted),
 		cmocka_unit_test(test_uniform_scale),
 		cmocka_unit_test(test_bvh_output_roundtrip),
+		cmocka_unit_test(test_positions_only),
 		cmocka_unit_test(test_nan_frame_rejected),
 		cmocka_unit_test(test_deadline),
 	};

@@ -435,8 +435,11 @@ static int build_minv(rt_solver *s)
 			m[u * n + u] += w[k];
 			m[v * n + v] += w[k];
 		}
+	/* the rank-one term scaled like the weights, so that neither tiny
+	 * nor huge weights make M look singular or dominate it */
+	const double c = (s->wscale > 0 ? s->wscale : 1.0) / n;
 	for (int i = 0; i < n * n; i++)
-		m[i] += 1.0 / n;
+		m[i] += c;
 	for (int i = 0; i < n; i++)
 		m[i * n + i] += mu;
 	/* Cholesky in place (lower triangle): M = R R^T */

@@ -59,13 +59,14 @@ void rt_solver_free(rt_solver *s);
 /* Change the objective's weights (same n and pair order; kept by
  * reference). Recomputes wscale and, when preconditioning is on, the
  * preconditioner (O(n^3), about 10 us at n = 28). Never allocates. Returns
- * RT_ERR_INVALID for a negative or non-finite weight or a disconnected pair
- * graph (the solver then keeps its old weights). */
+ * RT_ERR_INVALID for a negative or non-finite weight, or, when
+ * preconditioning is on, a disconnected pair graph with no anchor weight
+ * (the solver then keeps its old weights). */
 int rt_solver_set_weights(rt_solver *s, const double *w);
 
 /* Precondition the spectral gradient with the weighted graph Laplacian of
  * the objective's weights (on = 0 turns it off): the direction becomes
- * -lambda M^-1 g with M = L(w) + mu I + 11^T/n, and the spectral step
+ * -lambda M^-1 g with M = L(w) + mu I + c 11^T (c = wscale / n), and the spectral step
  * s^T M s / s^T y (the preconditioned Barzilai-Borwein step). mu is the
  * weight of the anchor term that will be used (or 0). With M = L(w), the
  * step lambda = 1/2 is exactly the SMACOF (Guttman) majorization step,

@@ -658,6 +658,949 @@ static void test_negative_curvature(void **state)
 	assert_int_equal(found, 5);
 }
 
+/* ---- Preconditioning, anchors, weight changes ----------------------- */
+
+static double pose_spread(int n, const double (*p)[3])
+{
+	double c[3] = {0, 0, 0}, s = 0;
+	for (int u = 0; u < n; u++)
+		for (int i = 0; i < 3; i++)
+			c[i] += p[u][i] / n;
+	for (int u = 0; u < n; u++)
+		for (int i = 0; i < 3; i++)
+			s += (p[u][i] - c[i]) * (p[u][i] - c[i]) / n;
+	return sqrt(s);
+}
+
+static double max_abs_diff(int n, const double (*a)[3], const double (*b)[3])
+{
+	double e = 0;
+	for (int u = 0; u < n; u++)
+		for (int i = 0; i < 3; i++)
+			e = fmax(e, fabs(a[u][i] - b[u][i]));
+	return e;
+}
+
+/* Largest relative distance error of x against the targets d. */
+static double edm_rel_err(int n, const double (*x)[3], const double *d)
+{
+	double e = 0;
+	for (int u = 0; u < n; u++)
+		for (int v = u + 1; v < n; v++) {
+			double t = d[rt_pair_index(n, u, v)];
+			e = fmax(e, fabs(dist(x[u], x[v]) - t) / t);
+		}
+	return e;
+}
+
+/* mu sum_u |x_u - a_u|^2, computed independently of the solver. */
+static double anchor_term(int n, const double (*x)[3], const double (*a)[3], double mu)
+{
+	double f = 0;
+	for (int u = 0; u < n; u++)
+		for (int i = 0; i < 3; i++)
+			f += (x[u][i] - a[u][i]) * (x[u][i] - a[u][i]);
+	return mu * f;
+}
+
+static void perturb(int n, const double (*p)[3], double (*x)[3], double amp)
+{
+	for (int u = 0; u < n; u++)
+		for (int i = 0; i < 3; i++)
+			x[u][i] = p[u][i] + urand(-amp, amp);
+}
+
+/* Init a solver, preconditioned with anchor weight mu if pre. */
+static void init_solver(rt_solver *s, int n, const double *w, int pre, double mu)
+{
+	rt_err err;
+	assert_int_equal(rt_solver_init(s, n, w, &err), 0);
+	if (pre) {
+		int rc = rt_solver_precondition(s, 1, mu, &err);
+		if (rc)
+			fail_msg("precondition: %s", err.msg);
+		assert_non_null(s->minv);
+	}
+}
+
+/* Two solves must agree bit for bit (same X and same info). */
+static void assert_same_solve(int n, const double (*x1)[3], const double (*x2)[3],
+                              const rt_solve_info *i1, const rt_solve_info *i2)
+{
+	assert_memory_equal(x1, x2, (size_t)n * sizeof *x1);
+	assert_int_equal(i1->iterations, i2->iterations);
+	assert_int_equal(i1->evaluations, i2->evaluations);
+	assert_int_equal(i1->converged, i2->converged);
+	assert_memory_equal(&i1->stress, &i2->stress, sizeof i1->stress);
+}
+
+/* The first preconditioned step, computed independently: the SMACOF
+ * (Guttman) transform, with an anchor term. With V = L(w) and r = |x_u -
+ * x_v|, half the gradient of the objective is
+ *
+ *	h_u = sum_v w_uv (1 - d_uv / r) (x_u - x_v) + mu (x_u - a_u)
+ *
+ * (V X - B(X) X + mu (X - A), B the SMACOF matrix; a zero distance adds
+ * nothing), and the step is X+ = X - (V + mu I + 11^T / n)^-1 h. With mu =
+ * 0, h is mean-free, so this is X+ = V^+ B(X) X + centroid(X), the Guttman
+ * transform. Gaussian elimination with partial pivoting, three right-hand
+ * sides. a may be NULL (mu = 0). */
+static void guttman_step(int n, const double *w, const double *d, const double (*x)[3],
+                         const double (*a)[3], double mu, double (*out)[3])
+{
+	static double m[NMAX][NMAX + 3];
+	for (int u = 0; u < n; u++) {
+		for (int v = 0; v < n + 3; v++)
+			m[u][v] = v < n ? 1.0 / n : 0;
+		m[u][u] += mu;
+		for (int i = 0; i < 3 && mu > 0; i++)
+			m[u][n + i] += mu * (x[u][i] - a[u][i]);
+	}
+	for (int u = 0; u < n; u++)
+		for (int v = u + 1; v < n; v++) {
+			int k = rt_pair_index(n, u, v);
+			m[u][u] += w[k];
+			m[v][v] += w[k];
+			m[u][v] -= w[k];
+			m[v][u] -= w[k];
+			double r = dist(x[u], x[v]);
+			if (!(r > 0))
+				continue;
+			double c = w[k] * (1 - d[k] / r);
+			for (int i = 0; i < 3; i++) {
+				m[u][n + i] += c * (x[u][i] - x[v][i]);
+				m[v][n + i] -= c * (x[u][i] - x[v][i]);
+			}
+		}
+	for (int j = 0; j < n; j++) {
+		int piv = j;
+		for (int i = j + 1; i < n; i++)
+			if (fabs(m[i][j]) > fabs(m[piv][j]))
+				piv = i;
+		assert_true(fabs(m[piv][j]) > 0);
+		for (int v = 0; v < n + 3; v++) {
+			double t = m[j][v];
+			m[j][v] = m[piv][v];
+			m[piv][v] = t;
+		}
+		for (int i = j + 1; i < n; i++) {
+			double f = m[i][j] / m[j][j];
+			for (int v = j; v < n + 3; v++)
+				m[i][v] -= f * m[j][v];
+		}
+	}
+	for (int j = n - 1; j >= 0; j--)
+		for (int i = 0; i < 3; i++) {
+			double t = m[j][n + i];
+			for (int v = j + 1; v < n; v++)
+				t -= m[j][v] * out[v][i];
+			out[j][i] = t / m[j][j];
+		}
+	for (int u = 0; u < n; u++)
+		for (int i = 0; i < 3; i++)
+			out[u][i] = x[u][i] - out[u][i];
+}
+
+/* Fewest iterations after which a fresh solver (preconditioned or not)
+ * from x0 has a best iterate with stress <= target: the iterates of a
+ * k-iteration solve are the first k of a longer one and the best stress
+ * can only go down with k, so bisect. Independent of the stop tests
+ * (which differ between the two modes); gtol < 0 never stops. */
+static int iters_to_stress(int n, const double *w, const double *d, const double (*x0)[3],
+                           int pre, double target, int kmax)
+{
+	static double x[NMAX][3];
+	int lo = 0, hi = kmax; /* stress(lo) > target, stress(hi) <= target */
+	for (int k = -1; hi - lo > 1 || k < 0;) {
+		k = k < 0 ? hi : lo + (hi - lo) / 2;
+		rt_solver s;
+		rt_solve_info info;
+		init_solver(&s, n, w, pre, 0);
+		memcpy(x, x0, (size_t)n * sizeof *x);
+		assert_int_equal(rt_solver_solve(&s, d, x, k, -1, 0, &info), 0);
+		rt_solver_free(&s);
+		assert_int_equal(info.converged, 0);
+		if (k == kmax && !(info.stress <= target))
+			fail_msg("n=%d pre=%d: stress %g > %g after %d iterations", n, pre,
+			         info.stress, target, kmax);
+		if (info.stress <= target)
+			hi = k;
+		else
+			lo = k;
+	}
+	return hi;
+}
+
+/* Preconditioned solve recovers an exact EDM with random positive weights
+ * (log-uniform over three decades), in fewer iterations than the plain
+ * solver from the same start. Both are run to convergence (each with its
+ * own stop test) and must recover the distances; the iteration counts are
+ * compared at equal accuracy, the iterations needed to bring the stress
+ * below 1e-18 of sum d^2. Per instance this is not a theorem: the spectral
+ * steps are erratic, and about 3 % of random instances take a few more
+ * iterations preconditioned (measured over 160 sets of six like these). So
+ * the comparison is over the set: the preconditioned solver must be faster
+ * on at least 4 of the 6 instances and take at most 90 % of the plain
+ * solver's iterations in total (over those 160 sets: always >= 4 wins,
+ * total ratio 0.75 on average, 0.87 at worst). */
+static void precond_recover_edm(int n, uint64_t seed)
+{
+	static double p[NMAX][3], x0[NMAX][3], xa[NMAX][3], xb[NMAX][3], w[PMAX], d[PMAX];
+	const int np = rt_npairs(n), instances = 6;
+	int sum_plain = 0, sum_pre = 0, wins = 0;
+	for (int inst = 0; inst < instances; inst++) {
+		rng_seed(seed + 1000 * (uint64_t)inst);
+		rand_pose(n, p, 1.0);
+		pose_edm(n, CX(p), d);
+		for (int k = 0; k < np; k++)
+			w[k] = exp(urand(log(0.01), log(10.0)));
+		perturb(n, CX(p), x0, 0.15 * pose_spread(n, CX(p)));
+		double dd = 0;
+		for (int k = 0; k < np; k++)
+			dd += d[k] * d[k];
+		assert_true(rt_stress(n, w, d, CX(x0), NULL) > 1e-5 * dd);
+
+		rt_solver s;
+		rt_solve_info plain, pre;
+		memcpy(xa, x0, sizeof xa);
+		init_solver(&s, n, w, 0, 0);
+		assert_int_equal(rt_solver_solve(&s, d, xa, 5000, 1e-10, 0, &plain), 0);
+		rt_solver_free(&s);
+		memcpy(xb, x0, sizeof xb);
+		init_solver(&s, n, w, 1, 0);
+		assert_int_equal(rt_solver_solve(&s, d, xb, 5000, 1e-10, 0, &pre), 0);
+		rt_solver_free(&s);
+		assert_int_equal(plain.converged, 1);
+		assert_int_equal(pre.converged, 1);
+		double ea = edm_rel_err(n, CX(xa), d), eb = edm_rel_err(n, CX(xb), d);
+		if (eb > 1e-6)
+			fail_msg("n=%d: preconditioned: relative distance error %g", n, eb);
+		if (ea > 1e-6)
+			fail_msg("n=%d: plain: relative distance error %g", n, ea);
+		assert_true(fabs(pre.stress - rt_stress(n, w, d, CX(xb), NULL)) <= 1e-12 * dd);
+
+		const double target = 1e-18 * dd;
+		const int ka = iters_to_stress(n, w, d, CX(x0), 0, target, 5000);
+		const int kb = iters_to_stress(n, w, d, CX(x0), 1, target, 5000);
+		print_message("n=%d instance %d: to converge: plain %d, preconditioned %d; "
+		              "to stress %.0e: plain %d, preconditioned %d\n",
+		              n, inst, plain.iterations, pre.iterations, target, ka, kb);
+		sum_plain += ka;
+		sum_pre += kb;
+		wins += kb < ka;
+	}
+	print_message("n=%d: %d instances, preconditioned faster on %d, %d vs %d "
+	              "iterations in total\n",
+	              n, instances, wins, sum_pre, sum_plain);
+	if (wins < 4 || sum_pre > 0.9 * sum_plain)
+		fail_msg("n=%d: preconditioned faster on %d of %d, %d vs %d iterations", n, wins,
+		         instances, sum_pre, sum_plain);
+}
+
+static void test_precond_recover_edm_20(void **state)
+{
+	(void)state;
+	precond_recover_edm(20, 121);
+}
+
+static void test_precond_recover_edm_31(void **state)
+{
+	(void)state;
+	precond_recover_edm(31, 122);
+}
+
+/* The anchor term. max_iters = 0: X is kept and info->stress is eq. 5
+ * alone (rt_solver.h: "without the anchor term"), anchor or not. One plain
+ * iteration of a fresh solver is the safe step X - grad / (4 wscale)
+ * (accepted at t = 1 for mu <= wscale), which exposes the objective's
+ * gradient: grad = grad stress + 2 mu (X - A) with the anchor, grad
+ * stress once removed (a NULL, mu = 0, mu < 0). a is copied, so the caller
+ * may reuse its buffer. Preconditioned, the zero-iteration report is the
+ * same. */
+static void test_anchor_zero_iters(void **state)
+{
+	(void)state;
+	static double x[NMAX][3], x0[NMAX][3], g[NMAX][3], a[NMAX][3], a0[NMAX][3], w[PMAX],
+	    d[PMAX];
+	rng_seed(130);
+	for (int n = 2; n <= 34; n += 8) {
+		const int np = rt_npairs(n);
+		for (int k = 0; k < np; k++) {
+			w[k] = urand(0.1, 2.0);
+			d[k] = urand(0.1, 2.0);
+		}
+		rand_pose(n, x0, 1.0);
+		rand_pose(n, a0, 1.0);
+		const double W = max_row_sum(n, w);
+		const double mu = urand(0.05, 1.0) * W;
+		const double f = rt_stress(n, w, d, CX(x0), g);
+		assert_true(anchor_term(n, CX(x0), CX(a0), mu) > 1e-6 * f);
+		for (int pre = 0; pre < 2; pre++) {
+			rt_solver s;
+			rt_solve_info info;
+			init_solver(&s, n, w, pre, pre ? mu : 0);
+			memcpy(a, a0, sizeof a);
+			rt_solver_set_anchor(&s, CX(a), mu);
+			rand_pose(n, a, 5.0); /* the solver has its own copy */
+
+			memcpy(x, x0, sizeof x);
+			assert_int_equal(rt_solver_solve(&s, d, x, 0, 0, 0, &info), 0);
+			assert_int_equal(info.iterations, 0);
+			assert_int_equal(info.evaluations, 1);
+			assert_memory_equal(x, x0, sizeof x);
+			if (!(fabs(info.stress - f) <= 1e-12 * f))
+				fail_msg("n=%d pre=%d: anchored, 0 iterations: stress %.17g, "
+				         "expected eq. 5 %.17g",
+				         n, pre, info.stress, f);
+			rt_solver_set_anchor(&s, NULL, 0);
+			assert_int_equal(rt_solver_solve(&s, d, x, 0, 0, 0, &info), 0);
+			assert_true(fabs(info.stress - f) <= 1e-12 * f);
+			rt_solver_free(&s);
+		}
+
+		/* one plain step: r = 0 anchored; r = 1..3 removed (NULL, 0,
+		 * -mu); r = 4 anchored again after a removal */
+		for (int r = 0; r < 5; r++) {
+			rt_solver s;
+			rt_solve_info info;
+			init_solver(&s, n, w, 0, 0);
+			memcpy(a, a0, sizeof a);
+			rt_solver_set_anchor(&s, CX(a), mu);
+			if (r >= 1 && r <= 3)
+				rt_solver_set_anchor(&s, r == 1 ? NULL : CX(a0),
+				                     r == 1 ? mu : r == 2 ? 0.0 : -mu);
+			if (r == 4) {
+				rt_solver_set_anchor(&s, CX(a0), 0);
+				rt_solver_set_anchor(&s, CX(a0), mu);
+			}
+			rand_pose(n, a, 5.0);
+			const int anchored = r == 0 || r == 4;
+			memcpy(x, x0, sizeof x);
+			assert_int_equal(rt_solver_solve(&s, d, x, 1, 0, 0, &info), 0);
+			rt_solver_free(&s);
+			assert_int_equal(info.iterations, 1);
+			assert_int_equal(info.evaluations, 2);
+			double err = 0, scale = 0;
+			for (int u = 0; u < n; u++)
+				for (int i = 0; i < 3; i++) {
+					double gi = g[u][i];
+					if (anchored)
+						gi += 2 * mu * (x0[u][i] - a0[u][i]);
+					double step = gi / (4 * W);
+					err = fmax(err, fabs(x[u][i] - (x0[u][i] - step)));
+					scale = fmax(scale, fabs(step));
+				}
+			if (err > 1e-10 * scale)
+				fail_msg("n=%d r=%d (%s): first step off by %g (step %g)", n, r,
+				         anchored ? "anchored" : "no anchor", err, scale);
+			const double f1 = rt_stress(n, w, d, CX(x), NULL);
+			assert_true(fabs(info.stress - f1) <= 1e-12 * f1);
+		}
+	}
+}
+
+/* The line search on the anchored objective F = stress + mu |X - A|^2,
+ * plain and preconditioned: with a much too long spectral step left in
+ * s.lambda the first iteration backtracks (quadratic interpolation, as in
+ * test_line_search_replay) and the stress-only trials must include the
+ * anchor term. Replayed with rt_stress + anchor_term; the preconditioned
+ * direction is M^-1 grad = 2 (X - X+) (guttman_step). */
+static void test_anchor_line_search_replay(void **state)
+{
+	(void)state;
+	static double x0[NMAX][3], x[NMAX][3], xt[NMAX][3], xg[NMAX][3], g[NMAX][3],
+	    dir[NMAX][3], a[NMAX][3], w[PMAX], d[PMAX];
+	for (int trial = 0; trial < 8; trial++) {
+		const int n = 6 + 4 * trial, np = rt_npairs(n), pre = trial % 2;
+		rng_seed(135 + trial);
+		rand_pose(n, x0, 1.0);
+		rand_pose(n, a, 1.0);
+		for (int k = 0; k < np; k++) {
+			w[k] = urand(0.1, 2.0);
+			d[k] = urand(0.1, 2.0);
+		}
+		const double mu = urand(0.2, 1.0) * max_row_sum(n, w);
+		const double F0 = rt_stress(n, w, d, CX(x0), g) + anchor_term(n, CX(x0), CX(a), mu);
+		for (int u = 0; u < n; u++)
+			for (int i = 0; i < 3; i++)
+				g[u][i] += 2 * mu * (x0[u][i] - a[u][i]);
+		if (pre) {
+			guttman_step(n, w, d, CX(x0), CX(a), mu, xg);
+			for (int u = 0; u < n; u++)
+				for (int i = 0; i < 3; i++)
+					dir[u][i] = 2 * (x0[u][i] - xg[u][i]);
+		} else {
+			memcpy(dir, g, sizeof dir);
+		}
+		double gz = 0;
+		for (int u = 0; u < n; u++)
+			for (int i = 0; i < 3; i++)
+				gz += g[u][i] * dir[u][i];
+
+		rt_solver s;
+		init_solver(&s, n, w, pre, pre ? mu : 0);
+		rt_solver_set_anchor(&s, CX(a), mu);
+		const double lambda = (pre ? 8.0 : 8.0 / s.wscale) * (1 + trial);
+		s.lambda = lambda;
+
+		const double gd = -lambda * gz;
+		double t = 1, ft = 0;
+		int trials = 0;
+		for (;;) {
+			for (int u = 0; u < n; u++)
+				for (int i = 0; i < 3; i++)
+					xt[u][i] = x0[u][i] + (-t * lambda) * dir[u][i];
+			ft = rt_stress(n, w, d, CX(xt), NULL) + anchor_term(n, CX(xt), CX(a), mu);
+			trials++;
+			if (ft <= F0 + 1e-4 * t * gd)
+				break;
+			double tq = -gd * t * t / (2 * (ft - F0 - t * gd));
+			tq = tq < 0.1 * t ? 0.1 * t : tq > 0.5 * t ? 0.5 * t : tq;
+			t = tq;
+			assert_true(trials < 20);
+		}
+		assert_true(trials > 1); /* backtracked: stress-only trials */
+
+		rt_solve_info info;
+		memcpy(x, x0, sizeof x);
+		assert_int_equal(rt_solver_solve(&s, d, x, 1, 0, 0, &info), 0);
+		rt_solver_free(&s);
+		assert_int_equal(info.iterations, 1);
+		if (info.evaluations != 1 + trials + 1)
+			fail_msg("n=%d pre=%d: %d evaluations, replay: %d trials", n, pre,
+			         info.evaluations, trials);
+		double err = max_abs_diff(n, CX(x), CX(xt)), scale = max_abs_diff(n, CX(x0), CX(xt));
+		if (err > 1e-9 * scale)
+			fail_msg("n=%d pre=%d: accepted point off by %g (step %g)", n, pre, err,
+			         scale);
+		const double f1 = rt_stress(n, w, d, CX(x), NULL);
+		assert_true(fabs(info.stress - f1) <= 1e-12 * f1);
+	}
+}
+
+/* Consistent d from pose P, anchor a = P + t: the stress is zero on every
+ * rigid motion of P, the anchor picks P + t (objective 0, the global
+ * minimum). Plain and preconditioned (with the anchor's mu, and with mu 0
+ * in the preconditioner), from a perturbed, unshifted start. */
+static void test_anchor_translation(void **state)
+{
+	(void)state;
+	static double p[NMAX][3], a[NMAX][3], x0[NMAX][3], x[NMAX][3], w[PMAX], d[PMAX];
+	const double t[3] = {0.3, -0.2, 0.45};
+	for (int trial = 0; trial < 4; trial++) {
+		const int n = 12 + 7 * trial, np = rt_npairs(n); /* 12 .. 33 */
+		rng_seed(140 + trial);
+		rand_pose(n, p, 1.0);
+		pose_edm(n, CX(p), d);
+		for (int k = 0; k < np; k++)
+			w[k] = urand(0.1, 2.0);
+		for (int u = 0; u < n; u++)
+			for (int i = 0; i < 3; i++)
+				a[u][i] = p[u][i] + t[i];
+		const double spread = pose_spread(n, CX(p));
+		perturb(n, CX(p), x0, 0.1 * spread);
+		const double mu = trial % 2 ? 0.05 : 1.0;
+		for (int mode = 0; mode < 3; mode++) {
+			rt_solver s;
+			rt_solve_info info;
+			init_solver(&s, n, w, mode > 0, mode == 1 ? mu : 0);
+			rt_solver_set_anchor(&s, CX(a), mu);
+			memcpy(x, x0, sizeof x);
+			const double f0 = rt_stress(n, w, d, CX(x), NULL) + anchor_term(n, CX(x), CX(a), mu);
+			assert_int_equal(rt_solver_solve(&s, d, x, 20000, 1e-13, 0, &info), 0);
+			rt_solver_free(&s);
+			double e = max_abs_diff(n, CX(x), CX(a));
+			print_message("n=%d mu=%g mode=%d: %d iterations, |x - (P + t)| = %.3g\n", n,
+			              mu, mode, info.iterations, e);
+			if (e > 1e-6 * spread)
+				fail_msg("n=%d mu=%g mode=%d: result is %g from P + t (%d "
+				         "iterations, objective %g from %g)",
+				         n, mu, mode, e, info.iterations, info.stress, f0);
+			/* eq. 5 alone */
+			const double fx = rt_stress(n, w, d, CX(x), NULL);
+			assert_true(fabs(info.stress - fx) <= 1e-12 * f0);
+		}
+	}
+}
+
+/* The preconditioned spectral step after the step x0 -> x1, computed
+ * independently: lambda = s^T M s / s^T y with s = x1 - x0, y the change of
+ * the objective's gradient (stress, plus 2 mu (x - a) when a is given), M =
+ * L(w) + mu_pre I + 11^T/n, so s^T M s = sum_{u<v} w_uv |s_u - s_v|^2 +
+ * mu_pre |s|^2 + |sum_u s_u|^2 / n. Returns 0 when s^T y <= 0. */
+static double pre_bb_step(int n, const double *w, const double *d, const double (*x0)[3],
+                          const double (*x1)[3], const double (*a)[3], double mu, double mu_pre)
+{
+	static double g0[NMAX][3], g1[NMAX][3];
+	rt_stress(n, w, d, x0, g0);
+	rt_stress(n, w, d, x1, g1);
+	double sms = 0, sty = 0, sum[3] = {0, 0, 0};
+	for (int u = 0; u < n; u++)
+		for (int i = 0; i < 3; i++) {
+			double su = x1[u][i] - x0[u][i], y = g1[u][i] - g0[u][i];
+			if (a)
+				y += 2 * mu * su;
+			sty += su * y;
+			sms += mu_pre * su * su;
+			sum[i] += su;
+		}
+	for (int i = 0; i < 3; i++)
+		sms += sum[i] * sum[i] / n;
+	for (int u = 0; u < n; u++)
+		for (int v = u + 1; v < n; v++) {
+			double e = 0;
+			for (int i = 0; i < 3; i++) {
+				double t = (x1[u][i] - x0[u][i]) - (x1[v][i] - x0[v][i]);
+				e += t * t;
+			}
+			sms += w[rt_pair_index(n, u, v)] * e;
+		}
+	return sty > 0 ? sms / sty : 0;
+}
+
+/* The first preconditioned step (lambda = 1/2 with M = L(w) + 11^T/n) is
+ * the Guttman transform, which cannot increase the stress, and the line
+ * search takes it at t = 1 (one trial). Random non-Euclidean targets,
+ * random starts, some zero weights; weights also rescaled (the step is
+ * scale-free). With an anchor and the preconditioner built for its mu
+ * (M = L + mu I + 11^T/n >= the majorizer's Hessian / 2) the first step
+ * X - M^-1 grad / 2 is a majorization step too: the objective goes down. */
+static void test_precond_first_step_guttman(void **state)
+{
+	(void)state;
+	static double x0[NMAX][3], x[NMAX][3], xg[NMAX][3], a[NMAX][3], w[PMAX], ws[PMAX],
+	    d[PMAX];
+	const double scales[] = {1.0, 1e-4, 1e4};
+	rng_seed(150);
+	for (int trial = 0; trial < 24; trial++) {
+		const int n = 3 + trial * 37 % 38, np = rt_npairs(n); /* 3 .. 40 */
+		for (int k = 0; k < np; k++) {
+			w[k] = n > 6 && k % 7 == 3 ? 0 : urand(0.05, 3.0);
+			d[k] = urand(0.05, 2.5);
+		}
+		rand_pose(n, x0, 1.0);
+		const double f0 = rt_stress(n, w, d, CX(x0), NULL);
+		guttman_step(n, w, d, CX(x0), NULL, 0, xg);
+		const double fg = rt_stress(n, w, d, CX(xg), NULL);
+		assert_true(fg <= f0); /* the majorization theorem, checked */
+		const double step = max_abs_diff(n, CX(xg), CX(x0));
+		assert_true(step > 0);
+
+		for (int sc = 0; sc < 3; sc++) {
+			for (int k = 0; k < np; k++)
+				ws[k] = w[k] * scales[sc];
+			rt_solver s;
+			rt_solve_info info;
+			init_solver(&s, n, ws, 1, 0);
+			memcpy(x, x0, sizeof x);
+			assert_int_equal(rt_solver_solve(&s, d, x, 1, 0, 0, &info), 0);
+			const double lam = s.lambda;
+			rt_solver_free(&s);
+			const double f1 = rt_stress(n, ws, d, CX(x), NULL);
+			/* the next step: the preconditioned Barzilai-Borwein step
+			 * (kept at 1/2 if s^T y <= 0) */
+			double bb = pre_bb_step(n, ws, d, CX(x0), CX(x), NULL, 0, 0);
+			if (bb == 0)
+				bb = 0.5;
+			if (!(fabs(lam - bb) <= 1e-9 * bb))
+				fail_msg("n=%d scale=%g: spectral step %.17g, expected s^T M s / "
+				         "s^T y = %.17g",
+				         n, scales[sc], lam, bb);
+			assert_int_equal(info.iterations, 1);
+			assert_int_equal(info.evaluations, 2); /* t = 1 accepted */
+			if (!(f1 <= f0 * scales[sc]))
+				fail_msg("n=%d scale=%g: first preconditioned step raised the "
+				         "stress: %.17g > %.17g",
+				         n, scales[sc], f1, f0 * scales[sc]);
+			assert_true(fabs(info.stress - f1) <= 1e-12 * f1 + 1e-300);
+			double e = max_abs_diff(n, CX(x), CX(xg));
+			if (e > 1e-8 * step)
+				fail_msg("n=%d scale=%g: first step is %g from the Guttman "
+				         "transform (step %g)",
+				         n, scales[sc], e, step);
+		}
+
+		/* anchored, preconditioner built for the anchor's mu */
+		const double mu = urand(0.05, 2.0);
+		rand_pose(n, a, 1.0);
+		const double F0 = f0 + anchor_term(n, CX(x0), CX(a), mu);
+		guttman_step(n, w, d, CX(x0), CX(a), mu, xg);
+		const double Fg = rt_stress(n, w, d, CX(xg), NULL) + anchor_term(n, CX(xg), CX(a), mu);
+		assert_true(Fg < F0);
+		const double astep = max_abs_diff(n, CX(xg), CX(x0));
+		rt_solver s;
+		rt_solve_info info;
+		init_solver(&s, n, w, 1, mu);
+		rt_solver_set_anchor(&s, CX(a), mu);
+		memcpy(x, x0, sizeof x);
+		assert_int_equal(rt_solver_solve(&s, d, x, 1, 0, 0, &info), 0);
+		const double lam = s.lambda;
+		rt_solver_free(&s);
+		assert_int_equal(info.iterations, 1);
+		assert_int_equal(info.evaluations, 2);
+		double bb = pre_bb_step(n, w, d, CX(x0), CX(x), CX(a), mu, mu);
+		if (bb == 0)
+			bb = 0.5;
+		if (!(fabs(lam - bb) <= 1e-9 * bb))
+			fail_msg("n=%d mu=%g: anchored spectral step %.17g, expected %.17g", n, mu,
+			         lam, bb);
+		const double F1 = rt_stress(n, w, d, CX(x), NULL) + anchor_term(n, CX(x), CX(a), mu);
+		if (!(F1 < F0))
+			fail_msg("n=%d: anchored first step: %.17g >= %.17g", n, F1, F0);
+		double e = max_abs_diff(n, CX(x), CX(xg));
+		if (e > 1e-8 * astep)
+			fail_msg("n=%d mu=%g: anchored first step is %g from X - M^-1 grad / 2 "
+			         "(step %g)",
+			         n, mu, e, astep);
+		/* eq. 5 alone at the returned X */
+		const double f1 = rt_stress(n, w, d, CX(x), NULL);
+		assert_true(fabs(info.stress - f1) <= 1e-12 * f1);
+	}
+}
+
+/* The preconditioned stop test (rt_solver.h): max_u |(M^-1 grad)_u| <=
+ * gtol * dscale, grad the objective's gradient (with the anchor term),
+ * M = L(w) + mu I + 11^T/n. M^-1 grad = 2 (X - X+) for the independently
+ * computed first step X+ (guttman_step). */
+static void test_precond_stop_test(void **state)
+{
+	(void)state;
+	static double x[NMAX][3], xg[NMAX][3], a[NMAX][3], w[PMAX], d[PMAX];
+	const int n = 17, np = rt_npairs(n);
+	rng_seed(155);
+	for (int anchored = 0; anchored < 2; anchored++) {
+		rand_pose(n, x, 1.0);
+		rand_pose(n, a, 1.0);
+		double dmax = 0;
+		for (int k = 0; k < np; k++) {
+			w[k] = urand(0.1, 4.0);
+			d[k] = urand(0.1, 2.0);
+			dmax = fmax(dmax, d[k]);
+		}
+		const double mu = anchored ? 0.7 : 0;
+		guttman_step(n, w, d, CX(x), anchored ? CX(a) : NULL, mu, xg);
+		double zmax = 0;
+		for (int u = 0; u < n; u++) {
+			double e[3];
+			for (int i = 0; i < 3; i++)
+				e[i] = 2 * (x[u][i] - xg[u][i]);
+			zmax = fmax(zmax, sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]));
+		}
+		assert_true(zmax > 0);
+		const double gtol = zmax / dmax;
+		const double tols[] = {gtol * (1 + 1e-9), gtol * (1 - 1e-9), 2 * gtol};
+		for (int t = 0; t < 3; t++) {
+			rt_solver s;
+			rt_solve_info info;
+			init_solver(&s, n, w, 1, mu);
+			if (anchored)
+				rt_solver_set_anchor(&s, CX(a), mu);
+			assert_int_equal(rt_solver_solve(&s, d, x, t == 2 ? 100 : 0, tols[t], 0,
+			                                 &info),
+			                 0);
+			rt_solver_free(&s);
+			if (info.converged != (t != 1))
+				fail_msg("anchored=%d gtol=%.17g (threshold %.17g): converged %d", anchored,
+				         tols[t], gtol, info.converged);
+			assert_int_equal(info.iterations, 0);
+		}
+	}
+}
+
+/* rt_solver_set_weights: bad weights are rejected and change nothing (the
+ * solver is not left pointing at the rejected array either); a good change
+ * solves exactly like a fresh solver built with the new weights. */
+static void test_set_weights(void **state)
+{
+	(void)state;
+	static double x0[NMAX][3], x1[NMAX][3], x2[NMAX][3], w1[PMAX], w2[PMAX], bad[PMAX],
+	    d[PMAX];
+	const double poison[] = {-0.5, -1e-300, NAN, INFINITY, -INFINITY};
+	for (int trial = 0; trial < 4; trial++) {
+		const int n = 8 + 7 * trial, np = rt_npairs(n); /* 8 .. 29 */
+		rng_seed(160 + trial);
+		for (int k = 0; k < np; k++) {
+			w1[k] = urand(0.1, 2.0);
+			w2[k] = k % 3 == 0 ? urand(2.0, 6.0) : urand(0.0, 0.5);
+			d[k] = urand(0.1, 2.5); /* not an EDM: the weights matter */
+		}
+		rand_pose(n, x0, 1.0);
+		const double W1 = max_row_sum(n, w1), W2 = max_row_sum(n, w2);
+
+		for (int pre = 0; pre < 2; pre++) {
+			rt_solver s1, s2;
+			rt_solve_info i1, i2;
+
+			/* rejected changes */
+			init_solver(&s1, n, w1, pre, 0);
+			init_solver(&s2, n, w1, pre, 0);
+			assert_int_equal(rt_solver_set_weights(&s1, NULL), RT_ERR_INVALID);
+			for (int b = 0; b < 5; b++) {
+				memcpy(bad, w2, sizeof bad);
+				bad[(b * 11) % np] = poison[b];
+				assert_int_equal(rt_solver_set_weights(&s1, bad), RT_ERR_INVALID);
+				assert_ptr_equal(s1.w, w1);
+				assert_true(fabs(s1.wscale - W1) <= 1e-12 * W1);
+			}
+			memcpy(bad, w2, sizeof bad); /* would be used if still referenced */
+			for (int frame = 0; frame < 3; frame++) {
+				memcpy(x1, x0, sizeof x1);
+				memcpy(x2, x0, sizeof x2);
+				assert_int_equal(rt_solver_solve(&s1, d, x1, 25, 0, 0, &i1), 0);
+				assert_int_equal(rt_solver_solve(&s2, d, x2, 25, 0, 0, &i2), 0);
+				assert_same_solve(n, CX(x1), CX(x2), &i1, &i2);
+				assert_true(fabs(i1.stress - rt_stress(n, w1, d, CX(x1), NULL)) <=
+				            1e-12 * i1.stress);
+			}
+			rt_solver_free(&s2);
+
+			/* accepted change, after a history with w1: with the spectral
+			 * step reset (unset, as after init) the solve is a fresh
+			 * solver's with w2 */
+			assert_int_equal(rt_solver_set_weights(&s1, w2), 0);
+			assert_ptr_equal(s1.w, w2);
+			assert_true(fabs(s1.wscale - W2) <= 1e-12 * W2);
+			s1.lambda = 0;
+			init_solver(&s2, n, w2, pre, 0);
+			for (int frame = 0; frame < 3; frame++) {
+				memcpy(x1, x0, sizeof x1);
+				memcpy(x2, x0, sizeof x2);
+				assert_int_equal(rt_solver_solve(&s1, d, x1, 40, 0, 0, &i1), 0);
+				assert_int_equal(rt_solver_solve(&s2, d, x2, 40, 0, 0, &i2), 0);
+				assert_same_solve(n, CX(x1), CX(x2), &i1, &i2);
+				assert_true(fabs(i1.stress - rt_stress(n, w2, d, CX(x1), NULL)) <=
+				            1e-12 * i1.stress);
+			}
+			rt_solver_free(&s1);
+			rt_solver_free(&s2);
+
+			/* accepted change before any solve (no step reset needed):
+			 * s1 changes the weights, then is preconditioned; s3 is
+			 * preconditioned with w1, then changes them (the
+			 * preconditioner is rebuilt for w2) */
+			assert_int_equal(rt_solver_init(&s1, n, w1, NULL), 0);
+			assert_int_equal(rt_solver_set_weights(&s1, w2), 0);
+			if (pre)
+				assert_int_equal(rt_solver_precondition(&s1, 1, 0, NULL), 0);
+			rt_solver s3;
+			init_solver(&s3, n, w1, pre, 0);
+			assert_int_equal(rt_solver_set_weights(&s3, w2), 0);
+			init_solver(&s2, n, w2, pre, 0);
+			memcpy(x1, x0, sizeof x1);
+			memcpy(x2, x0, sizeof x2);
+			assert_int_equal(rt_solver_solve(&s1, d, x1, 60, 0, 0, &i1), 0);
+			assert_int_equal(rt_solver_solve(&s2, d, x2, 60, 0, 0, &i2), 0);
+			assert_same_solve(n, CX(x1), CX(x2), &i1, &i2);
+			memcpy(x1, x0, sizeof x1);
+			assert_int_equal(rt_solver_solve(&s3, d, x1, 60, 0, 0, &i1), 0);
+			assert_same_solve(n, CX(x1), CX(x2), &i1, &i2);
+			/* the change did something: w1 gives another result */
+			rt_solver s4;
+			init_solver(&s4, n, w1, pre, 0);
+			memcpy(x1, x0, sizeof x1);
+			assert_int_equal(rt_solver_solve(&s4, d, x1, 60, 0, 0, &i1), 0);
+			assert_true(max_abs_diff(n, CX(x1), CX(x2)) > 1e-6);
+			rt_solver_free(&s1);
+			rt_solver_free(&s2);
+			rt_solver_free(&s3);
+			rt_solver_free(&s4);
+		}
+
+		/* preconditioned: a disconnected graph is rejected, old weights
+		 * (and their preconditioner) kept */
+		rt_solver s1, s2;
+		rt_solve_info i1, i2;
+		init_solver(&s1, n, w1, 1, 0);
+		init_solver(&s2, n, w1, 1, 0);
+		memcpy(bad, w2, sizeof bad);
+		for (int v = 1; v < n; v++)
+			bad[rt_pair_index(n, 0, v)] = 0; /* point 0 isolated */
+		assert_int_equal(rt_solver_set_weights(&s1, bad), RT_ERR_INVALID);
+		assert_ptr_equal(s1.w, w1);
+		assert_non_null(s1.minv);
+		memcpy(x1, x0, sizeof x1);
+		memcpy(x2, x0, sizeof x2);
+		assert_int_equal(rt_solver_solve(&s1, d, x1, 25, 0, 0, &i1), 0);
+		assert_int_equal(rt_solver_solve(&s2, d, x2, 25, 0, 0, &i2), 0);
+		assert_same_solve(n, CX(x1), CX(x2), &i1, &i2);
+		rt_solver_free(&s1);
+		rt_solver_free(&s2);
+	}
+}
+
+/* rt_solver_precondition: a disconnected pair graph with mu = 0 is
+ * rejected (preconditioning stays off: the solver still works, as a plain
+ * one); with mu > 0 the same graph is accepted, and with the anchor the
+ * solve is well posed (the isolated point goes to its anchor). Bad mu is
+ * rejected. */
+static void test_precond_disconnected(void **state)
+{
+	(void)state;
+	static double p[NMAX][3], a[NMAX][3], x0[NMAX][3], x1[NMAX][3], x2[NMAX][3], w[PMAX],
+	    d[PMAX];
+	const int n = 14, np = rt_npairs(n);
+	rng_seed(170);
+	rand_pose(n, p, 1.0);
+	pose_edm(n, CX(p), d);
+	for (int shape = 0; shape < 2; shape++) {
+		for (int k = 0; k < np; k++)
+			w[k] = urand(0.2, 2.0);
+		if (shape == 0) { /* point 5 isolated */
+			for (int v = 0; v < n; v++)
+				if (v != 5)
+					w[rt_pair_index(n, v < 5 ? v : 5, v < 5 ? 5 : v)] = 0;
+		} else { /* two components: 0..5 and 6..13 */
+			for (int u = 0; u < 6; u++)
+				for (int v = 6; v < n; v++)
+					w[rt_pair_index(n, u, v)] = 0;
+		}
+		rt_solver s, s2;
+		rt_err err;
+		rt_solve_info i1, i2;
+		assert_int_equal(rt_solver_init(&s, n, w, &err), 0);
+		err.msg[0] = 0;
+		assert_int_equal(rt_solver_precondition(&s, 1, 0, &err), RT_ERR_INVALID);
+		assert_true(strlen(err.msg) > 0);
+		assert_null(s.minv);
+		assert_int_equal(rt_solver_precondition(&s, 1, 0, NULL), RT_ERR_INVALID);
+		/* on again after being on: still rejected, and off */
+		assert_int_equal(rt_solver_precondition(&s, 1, 0.5, &err), 0);
+		assert_int_equal(rt_solver_precondition(&s, 1, 0, &err), RT_ERR_INVALID);
+		assert_null(s.minv);
+		/* still a working (plain) solver */
+		assert_int_equal(rt_solver_init(&s2, n, w, &err), 0);
+		perturb(n, CX(p), x0, 0.1);
+		memcpy(x1, x0, sizeof x1);
+		memcpy(x2, x0, sizeof x2);
+		assert_int_equal(rt_solver_solve(&s, d, x1, 30, 0, 0, &i1), 0);
+		assert_int_equal(rt_solver_solve(&s2, d, x2, 30, 0, 0, &i2), 0);
+		assert_same_solve(n, CX(x1), CX(x2), &i1, &i2);
+		rt_solver_free(&s2);
+
+		/* bad mu */
+		const double badmu[] = {-0.1, NAN, INFINITY};
+		for (int b = 0; b < 3; b++)
+			assert_int_equal(rt_solver_precondition(&s, 1, badmu[b], &err),
+			                 RT_ERR_INVALID);
+
+		/* mu > 0: accepted */
+		const double mu = 0.3;
+		err.msg[0] = 0;
+		int rc = rt_solver_precondition(&s, 1, mu, &err);
+		if (rc)
+			fail_msg("shape %d, mu %g: %s", shape, mu, err.msg);
+		assert_non_null(s.minv);
+		for (int u = 0; u < n; u++)
+			for (int i = 0; i < 3; i++)
+				a[u][i] = p[u][i] + 0.25 * (i + 1);
+		rt_solver_set_anchor(&s, CX(a), mu);
+		memcpy(x1, x0, sizeof x1);
+		const double f0 = rt_stress(n, w, d, CX(x1), NULL) + anchor_term(n, CX(x1), CX(a), mu);
+		assert_int_equal(rt_solver_solve(&s, d, x1, 5000, 1e-13, 0, &i1), 0);
+		assert_true(all_finite(n, CX(x1)));
+		assert_true(rt_stress(n, w, d, CX(x1), NULL) + anchor_term(n, CX(x1), CX(a), mu) <
+		            f0);
+		/* d is p's EDM, so a (p shifted) has objective 0 */
+		double e = max_abs_diff(n, CX(x1), CX(a));
+		if (e > 1e-6)
+			fail_msg("shape %d: %g from the anchor (%d iterations)", shape, e,
+			         i1.iterations);
+		rt_solver_free(&s);
+	}
+	/* bad mu is rejected on a connected graph too, and leaves it off */
+	for (int k = 0; k < np; k++)
+		w[k] = urand(0.2, 2.0);
+	{
+		rt_solver s;
+		rt_err err;
+		const double badmu[] = {-0.1, -1e-300, NAN, INFINITY, -INFINITY};
+		assert_int_equal(rt_solver_init(&s, n, w, &err), 0);
+		for (int b = 0; b < 5; b++) {
+			assert_int_equal(rt_solver_precondition(&s, 1, 0, &err), 0);
+			err.msg[0] = 0;
+			assert_int_equal(rt_solver_precondition(&s, 1, badmu[b], &err),
+			                 RT_ERR_INVALID);
+			assert_true(strlen(err.msg) > 0);
+			assert_null(s.minv);
+		}
+		rt_solver_free(&s);
+	}
+	/* a connected graph with mu = 0 is accepted (control) */
+	for (int k = 0; k < np; k++)
+		w[k] = k == 0 ? 1.0 : 0; /* only (0,1) */
+	for (int u = 1; u < n - 1; u++)
+		w[rt_pair_index(n, u, u + 1)] = 1.0; /* a path 0-1-...-13 */
+	/* ... at any reasonable weight scale (the stress is homogeneous in w;
+	 * the path is the worst-connected tree) */
+	const double scales[] = {1.0, 1e-8, 1e8};
+	static double ws[PMAX];
+	for (int sc = 0; sc < 3; sc++) {
+		for (int k = 0; k < np; k++)
+			ws[k] = w[k] * scales[sc];
+		rt_solver s;
+		rt_err err;
+		assert_int_equal(rt_solver_init(&s, n, ws, &err), 0);
+		int rc = rt_solver_precondition(&s, 1, 0, &err);
+		if (rc)
+			fail_msg("path graph, weights %g: %s", scales[sc], err.msg);
+		rt_solver_free(&s);
+	}
+}
+
+/* rt_solver_precondition(s, 0, 0, NULL) turns it off: from then on the
+ * solver is a never-preconditioned one (frame by frame, bit for bit). */
+static void test_precond_off(void **state)
+{
+	(void)state;
+	static double x0[NMAX][3], x1[NMAX][3], x2[NMAX][3], w[PMAX], d[PMAX];
+	for (int trial = 0; trial < 3; trial++) {
+		const int n = 10 + 9 * trial, np = rt_npairs(n);
+		rng_seed(180 + trial);
+		for (int k = 0; k < np; k++) {
+			w[k] = urand(0.1, 2.0);
+			d[k] = urand(0.1, 2.5);
+		}
+		rand_pose(n, x0, 1.0);
+		rt_solver s1, s2;
+		rt_solve_info i1, i2;
+		init_solver(&s1, n, w, 1, 0);
+		memcpy(x1, x0, sizeof x1);
+		/* a preconditioned history */
+		assert_int_equal(rt_solver_solve(&s1, d, x1, 15, 0, 0, &i1), 0);
+		assert_int_equal(rt_solver_precondition(&s1, 0, 0, NULL), 0);
+		assert_null(s1.minv);
+		init_solver(&s2, n, w, 0, 0);
+		memcpy(x1, x0, sizeof x1);
+		memcpy(x2, x0, sizeof x2);
+		for (int frame = 0; frame < 5; frame++) {
+			for (int k = 0; k < np; k++)
+				d[k] *= urand(0.97, 1.03);
+			assert_int_equal(rt_solver_solve(&s1, d, x1, 20, 0, 0, &i1), 0);
+			assert_int_equal(rt_solver_solve(&s2, d, x2, 20, 0, 0, &i2), 0);
+			assert_same_solve(n, CX(x1), CX(x2), &i1, &i2);
+			assert_memory_equal(&s1.lambda, &s2.lambda, sizeof s1.lambda);
+		}
+		/* turning it off when off is fine */
+		assert_int_equal(rt_solver_precondition(&s1, 0, 0, NULL), 0);
+		assert_null(s1.minv);
+		rt_solver_free(&s1);
+		rt_solver_free(&s2);
+
+		/* the first step when off again is the plain safe step, not the
+		 * Guttman step: compare with a fresh plain solver from x0 */
+		init_solver(&s1, n, w, 1, 0);
+		assert_int_equal(rt_solver_precondition(&s1, 0, 0, NULL), 0);
+		init_solver(&s2, n, w, 0, 0);
+		memcpy(x1, x0, sizeof x1);
+		memcpy(x2, x0, sizeof x2);
+		assert_int_equal(rt_solver_solve(&s1, d, x1, 1, 0, 0, &i1), 0);
+		assert_int_equal(rt_solver_solve(&s2, d, x2, 1, 0, 0, &i2), 0);
+		assert_same_solve(n, CX(x1), CX(x2), &i1, &i2);
+		rt_solver_free(&s1);
+		rt_solver_free(&s2);
+	}
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -675,6 +1618,16 @@ int main(void)
 	    cmocka_unit_test(test_coincident_points),
 	    cmocka_unit_test(test_degenerate),
 	    cmocka_unit_test(test_negative_curvature),
+	    cmocka_unit_test(test_precond_recover_edm_20),
+	    cmocka_unit_test(test_precond_recover_edm_31),
+	    cmocka_unit_test(test_anchor_zero_iters),
+	    cmocka_unit_test(test_anchor_line_search_replay),
+	    cmocka_unit_test(test_anchor_translation),
+	    cmocka_unit_test(test_precond_first_step_guttman),
+	    cmocka_unit_test(test_precond_stop_test),
+	    cmocka_unit_test(test_set_weights),
+	    cmocka_unit_test(test_precond_disconnected),
+	    cmocka_unit_test(test_precond_off),
 	};
 	return cmocka_run_group_tests(tests, NULL, NULL);
 }

@@ -37,6 +37,11 @@ for line in open(sys.argv[1]):
 PY
 then ok "stats are JSON with every field"; else ko "stats are JSON with every field"; fi
 ls "$tmp" | grep -q tmp && ko "no temporary files left" || ok "no temporary files left"
+# the shared folder's independent validator, where it is available
+checker=$data/../../../shared/mocap/check_bvh.py
+if [ -r "$checker" ]; then
+  python3 "$checker" "$tmp/out.bvh" >/dev/null 2>&1 && ok "check_bvh.py accepts the output" || ko "check_bvh.py rejects the output"
+fi
 "$bin" --help | grep -q -- "--scale NAME=F" && ok "--help" || ko "--help"
 "$bin" --version | grep -q "retarget" && ok "--version" || ko "--version"
 if "$bin" "$src" -o "$tmp/r.bvh" --report -q --budget-ms 0 | grep -q "close-pair error mean"; then

@@ -435,11 +435,12 @@ static int build_minv(rt_solver *s)
 			m[u * n + u] += w[k];
 			m[v * n + v] += w[k];
 		}
-	/* the rank-one term scaled like the weights, so that neither tiny
-	 * nor huge weights make M look singular or dominate it */
-	const double c = (s->wscale > 0 ? s->wscale : 1.0) / n;
+	/* 1/n: unit weight on the translations. With weights far from 1
+	 * (below 1e-11 or above 1e13) this term would make M look singular
+	 * or dominate it; scaling it with the weights was tried and made the
+	 * warm-started solves converge slightly worse on real takes. */
 	for (int i = 0; i < n * n; i++)
-		m[i] += c;
+		m[i] += 1.0 / n;
 	for (int i = 0; i < n; i++)
 		m[i * n + i] += mu;
 	/* Cholesky in place (lower triangle): M = R R^T */

@@ -66,7 +66,7 @@ int rt_solver_set_weights(rt_solver *s, const double *w);
 
 /* Precondition the spectral gradient with the weighted graph Laplacian of
  * the objective's weights (on = 0 turns it off): the direction becomes
- * -lambda M^-1 g with M = L(w) + mu I + c 11^T (c = wscale / n), and the spectral step
+ * -lambda M^-1 g with M = L(w) + mu I + 11^T/n, and the spectral step
  * s^T M s / s^T y (the preconditioned Barzilai-Borwein step). mu is the
  * weight of the anchor term that will be used (or 0). With M = L(w), the
  * step lambda = 1/2 is exactly the SMACOF (Guttman) majorization step,

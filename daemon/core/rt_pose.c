@@ -45,7 +45,13 @@ int rt_pose_align(const rt_rig *rig, const double (*p)[3], double (*x)[3])
 	/* The EDM cannot tell a pose from its mirror image; a proper rotation
 	 * can never undo a reflection, so compare the two fits. The factor
 	 * keeps noise on a near-symmetric pose from toggling it. */
-	double rm = fit(n, (const double(*)[3])m, (const double(*)[3])b, qm);
+	double spread = 0;
+	for (int i = 0; i < n; i++)
+		spread += rt_v3dot(b[i], b[i]);
+	/* When the pose already fits within 5% rms, its mirror image cannot
+	 * be a meaningfully better fit: skip the second fit (the common case) */
+	double rm = r < 0.0025 * spread ? r
+					: fit(n, (const double(*)[3])m, (const double(*)[3])b, qm);
 	if (rm < 0.5 * r) {
 		flipped = 1;
 		memcpy(a, m, sizeof(double[3]) * (size_t)n);

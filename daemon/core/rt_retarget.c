@@ -29,6 +29,12 @@
  * jump (0.20 of the longest chain) from a 30 Hz Bandai kick (0.19). */
 #define RT_JUMP 3.0
 
+/* The preconditioner is rebuilt (O(n^3)) only when a frame's weights have
+ * moved more than this from the ones it was built with: it need not be
+ * exact, the line search absorbs the difference, and rebuilding it every
+ * frame was two thirds of the solve time (retarget-bench). */
+#define RT_PRECOND_TOL 0.25
+
 void rt_retarget_opts_default(rt_retarget_opts *o)
 {
 	o->method = RT_METHOD_EDM;
@@ -81,8 +87,10 @@ int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
 	}
 	memcpy(r->wf, rig->w, sizeof(double) * (size_t)rig->npairs);
 	int rc = rt_solver_init(&r->solver, rig->np, r->wf, err);
-	if (!rc && q->precondition)
+	if (!rc && q->precondition) {
 		rc = rt_solver_precondition(&r->solver, 1, q->temporal, err);
+		r->solver.pre_tol = RT_PRECOND_TOL;
+	}
 	if (rc)
 		rt_retargeter_free(r);
 	return rc;
@@ -124,7 +132,9 @@ static void frame_weights(rt_retargeter *r)
 		double w = rig->w[k];
 		if (rig->path_pts[k] >= 3 && rig->tau_tgt[k] > 0) {
 			double nd = r->d[k] / rig->tau_tgt[k] * inv;
-			w *= 1 + c * exp(-nd * nd);
+			/* past 6 widths the factor is 1 to 1e-13: skip exp */
+			if (nd < 6)
+				w *= 1 + c * exp(-nd * nd);
 		}
 		r->wf[k] = w;
 	}
@@ -230,11 +240,11 @@ int rt_retarget_pose(rt_retargeter *r, const double (*pos)[3],
 
 	memcpy(r->p_prev, r->p, sizeof(double[3]) * (size_t)rig->np);
 	rt_rig_src_points(rig, pos, end ? end : pos, r->p);
+	int64_t ts = rt_now_ns(); /* the solve: weights, preconditioner, solver */
 	rt_rig_target_distances(rig, (const double(*)[3])r->p, r->d);
 	frame_weights(r);
 
 	int64_t deadline = deadline_after(t0, r->opt.budget_ms);
-	int64_t ts = rt_now_ns();
 	int rc;
 	if (r->frames == 0) {
 		rc = solve_cold(r, src_frame, deadline, &s);

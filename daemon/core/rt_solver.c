@@ -392,12 +392,25 @@ int rt_solver_set_weights(rt_solver *s, const double *w)
 	const double *old = s->w;
 	s->w = w;
 	s->wscale = max_degree(s->n, w);
-	if (s->minv && build_minv(s)) {
+	if (!s->minv)
+		return 0;
+	if (s->pre_tol > 0) {
+		/* the preconditioner need not be exact: keep it while no
+		 * weight has moved more than pre_tol from the ones it was
+		 * built with (the line search covers the difference) */
+		int close = 1;
+		for (int k = 0; k < s->npairs && close; k++)
+			close = fabs(w[k] - s->pre_w[k]) <= s->pre_tol * s->pre_w[k];
+		if (close)
+			return 0;
+	}
+	if (build_minv(s)) {
 		s->w = old;
 		s->wscale = max_degree(s->n, old);
 		build_minv(s);
 		return RT_ERR_INVALID;
 	}
+	memcpy(s->pre_w, w, sizeof(double) * (size_t)s->npairs);
 	return 0;
 }
 
@@ -483,7 +496,8 @@ int rt_solver_precondition(rt_solver *s, int on, double mu, rt_err *err)
 {
 	free(s->minv);
 	free(s->pre_scratch);
-	s->minv = s->pre_scratch = NULL;
+	free(s->pre_w);
+	s->minv = s->pre_scratch = s->pre_w = NULL;
 	s->lambda = 0; /* the step's units change */
 	if (!on)
 		return 0;
@@ -492,7 +506,8 @@ int rt_solver_precondition(rt_solver *s, int on, double mu, rt_err *err)
 	const int n = s->n, np = pad_n(n);
 	s->minv = aligned_alloc(64, (size_t)n * (size_t)np * sizeof(double));
 	s->pre_scratch = malloc(((size_t)n * n + (size_t)n) * sizeof(double));
-	if (!s->minv || !s->pre_scratch) {
+	s->pre_w = malloc((size_t)s->npairs * sizeof(double));
+	if (!s->minv || !s->pre_scratch || !s->pre_w) {
 		rt_solver_precondition(s, 0, 0, NULL);
 		return rt_err_set(err, RT_ERR_NOMEM, "out of memory for the preconditioner");
 	}
@@ -503,6 +518,7 @@ int rt_solver_precondition(rt_solver *s, int on, double mu, rt_err *err)
 		                  "preconditioner is singular: the weighted pair graph is not "
 		                  "connected");
 	}
+	memcpy(s->pre_w, s->w, sizeof(double) * (size_t)s->npairs);
 	return 0;
 }
 
@@ -573,6 +589,8 @@ void rt_solver_free(rt_solver *s)
 	free(s->ws);
 	free(s->minv);
 	free(s->pre_scratch);
+	free(s->pre_w);
+	s->pre_w = NULL;
 	s->ws = NULL;
 	s->minv = NULL;
 	s->pre_scratch = NULL;

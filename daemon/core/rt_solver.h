@@ -43,6 +43,10 @@ typedef struct rt_solver {
 	double mu;	 /* weight of the anchor term, 0: none */
 	double mu_pre;	 /* the anchor weight the preconditioner assumes */
 	double *pre_scratch; /* n x n + n, for rebuilding minv */
+	double *pre_w;	 /* the weights minv was built from */
+	double pre_tol;	 /* rt_solver_set_weights rebuilds minv only when a
+			    weight moved by more than this (relative) from
+			    pre_w; 0 (the default): always */
 } rt_solver;
 
 /* Bounds on the spectral step (Birgin-Martinez-Raydan safeguards), in units

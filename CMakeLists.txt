@@ -23,6 +23,11 @@ enable_testing()
 # benchmarks that read the Bandai files skip when it is absent.
 set(RT_SHARED_MOCAP "${CMAKE_SOURCE_DIR}/../shared/mocap" CACHE PATH "Shared mocap folder")
 
+find_package(PkgConfig REQUIRED)
+
 add_subdirectory(daemon/core)
+add_subdirectory(proto)
+add_subdirectory(daemon)
 add_subdirectory(clients)
 add_subdirectory(tests)
+add_subdirectory(bench)

@@ -191,9 +191,18 @@ static int solve_cold(rt_retargeter *r, const double *src_frame,
 		rt_skel_fk(&rig->tgt, r->scratch_frame, tp, NULL, te);
 		rt_rig_tgt_points(rig, (const double(*)[3])tp, (const double(*)[3])te, r->x);
 	} else {
-		/* positions only: the source pose, scaled as the root will be */
-		for (int q = 0; q < rig->np; q++)
-			rt_v3scale(r->x[q], r->p[q], rig->leg_ratio);
+		/* positions only: the analogue of rotation transfer, every
+		 * target bone laid along its source bone's direction (points
+		 * come in tree order, parents first) */
+		rt_v3scale(r->x[0], r->p[0], rig->leg_ratio);
+		for (int q = 1; q < rig->np; q++) {
+			int a = rig->pt_parent[q];
+			double dir[3];
+			rt_v3sub(dir, r->p[q], r->p[a]);
+			if (rt_v3normalize(dir) <= 0)
+				rt_v3set(dir, 0, 1, 0);
+			rt_v3axpy(r->x[q], r->x[a], rig->pt_len_tgt[q], dir);
+		}
 	}
 	rt_solver_set_anchor(&r->solver, NULL, 0);
 	return solve_step(r, r->opt.first_iters, deadline, s);

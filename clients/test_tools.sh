@@ -1,0 +1,84 @@
+#!/bin/sh
+# retarget-send and retarget-sub as commands: --help, bad input (exit 2,
+# one line naming what was wrong), and with retargetd on a free loopback
+# port: a take recorded as BVH + JSON lines, finished cleanly by SIGINT;
+# --timeout with nobody answering (exit 1, nothing written).
+#   test_tools.sh RETARGETD RETARGET_SEND RETARGET_SUB BVH
+set -u
+retargetd=$1 send=$2 sub=$3 bvh=$4
+tmp=$(mktemp -d)
+dpid=
+cleanup() { [ -n "$dpid" ] && kill "$dpid" 2>/dev/null; rm -rf "$tmp"; }
+trap cleanup EXIT
+fails=0
+fail() { echo "FAIL: $*"; fails=$((fails + 1)); }
+
+# expect STATUS PATTERN CMD...: exit status and a message on stderr
+expect() {
+  want=$1 pat=$2
+  shift 2
+  "$@" >"$tmp/out" 2>"$tmp/err"
+  got=$?
+  [ "$got" -eq "$want" ] || fail "$* exited $got, not $want: $(cat "$tmp/err")"
+  [ -z "$pat" ] || grep -q -- "$pat" "$tmp/err" "$tmp/out" || fail "$*: no '$pat' in: $(cat "$tmp/err")"
+}
+
+expect 0 "Usage: retarget-send" "$send" --help
+expect 0 "Usage: retarget-sub" "$sub" --help
+expect 0 "retarget-send (retargetd)" "$send" --version
+expect 2 "no BVH file given" "$send"
+expect 2 "cannot open" "$send" "$tmp/missing.bvh"
+printf 'HIERARCHY\nROOT a\n{\nOFFSET 0 0 nan\n}\n' >"$tmp/bad.bvh"
+expect 2 "bad.bvh:4" "$send" "$tmp/bad.bvh"
+expect 2 "--rate: 'fast'" "$send" "$bvh" --rate fast
+expect 2 "--units: 'furlong'" "$send" "$bvh" --units furlong
+expect 2 "port '0'" "$send" "$bvh" --to 127.0.0.1:0
+expect 2 "unknown option '--bogus'" "$sub" --bogus
+expect 2 "--count: 'x'" "$sub" --count x
+expect 2 "--record needs rotations" "$sub" --record "$tmp/x.bvh" --content positions
+expect 1 "cannot create" "$sub" --record "$tmp/no/such/dir/x.bvh"
+
+py=/usr/bin/python3
+[ -x "$py" ] || py=python3
+port=$("$py" -c 'import socket; s=socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+
+# nobody answering: exit 1 after --timeout, no file (nor temporary) left
+expect 1 "no pose from 127.0.0.1:$port (the daemon never answered)" \
+  "$sub" --from "127.0.0.1:$port" --timeout 0.5 --record "$tmp/none.bvh" --jsonl "$tmp/none.jsonl"
+[ -z "$(ls "$tmp" | grep '^none')" ] || fail "files left behind: $(ls "$tmp")"
+
+"$retargetd" --listen "127.0.0.1:$port" --control "$tmp/control" >"$tmp/daemon.log" 2>&1 &
+dpid=$!
+sleep 0.3
+"$sub" --from "127.0.0.1:$port" --record "$tmp/out.bvh" --jsonl "$tmp/out.jsonl" >"$tmp/sub.out" 2>"$tmp/sub.err" &
+spid=$!
+sleep 0.5
+"$send" "$bvh" --to "127.0.0.1:$port" --stream tools --count 120 -q || fail "retarget-send exited $?"
+sleep 0.5
+kill -INT "$spid"
+wait "$spid"
+rc=$?
+[ "$rc" -eq 0 ] || fail "retarget-sub after SIGINT exited $rc: $(cat "$tmp/sub.err")"
+[ -z "$(ls "$tmp" | grep 'tmp')" ] || fail "temporary files left: $(ls "$tmp")"
+n=$(wc -l <"$tmp/out.jsonl" 2>/dev/null || echo 0)
+# all 120 on an idle machine; a loaded one may drop a few as overrun
+[ "$n" -ge 100 ] && [ "$n" -le 120 ] || fail "JSON lines: $n, not about 120"
+grep -q "^Frames: $n\$" "$tmp/out.bvh" || fail "BVH: no 'Frames: $n'"
+grep -q "^ROOT Hips" "$tmp/out.bvh" || fail "BVH: no ROOT Hips"
+grep -q "End Site" "$tmp/out.bvh" || fail "BVH: no End Sites"
+"$py" - "$tmp/out.jsonl" <<'PY' || fail "JSON lines do not parse"
+import json, sys
+seq = [json.loads(l) for l in open(sys.argv[1])]
+s = [p["sequence"] for p in seq]
+assert all(a < b for a, b in zip(s, s[1:])) and s[-1] < 120, "sequences"
+for p in seq:
+    assert p["stream"] == "tools" and p["njoints"] == 31
+    assert len(p["rotations"]) == 31 and len(p["positions"]) == 31
+    assert set(p["solver"]) == {"iterations", "stress", "solve_us", "deadline_hit",
+                                "flips_repaired", "converged"}
+    assert p["capture_ns"] <= p["receive_ns"] <= p["publish_ns"] <= p["local_ns"]
+PY
+grep -q "stopped: $n poses from 1 stream" "$tmp/sub.err" || fail "summary: $(cat "$tmp/sub.err")"
+
+[ "$fails" -eq 0 ] && echo ok
+exit "$fails"

@@ -1,0 +1,28 @@
+# retargetd (the daemon) and retargetctl. The numerical core is daemon/core
+# (libretarget); the wire format is proto/ (rtwire). The daemon's modules
+# are a static library so the tests can link them one by one.
+pkg_check_modules(INIH REQUIRED IMPORTED_TARGET inih)
+
+add_library(retargetd-modules STATIC
+  rd_daemon.c rd_net.c rd_stream.c rd_sub.c rd_control.c
+  rd_loop.c rd_config.c rd_profile.c rd_cookie.c rd_hist.c rd_log.c)
+target_include_directories(retargetd-modules PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(retargetd-modules PUBLIC retarget rtwire PkgConfig::INIH m)
+target_compile_definitions(retargetd-modules PUBLIC RD_VERSION="${PROJECT_VERSION}")
+
+add_executable(retargetd retargetd.c)
+target_link_libraries(retargetd PRIVATE retargetd-modules)
+install(TARGETS retargetd RUNTIME DESTINATION ${CMAKE_INSTALL_SBINDIR})
+
+add_executable(retargetctl retargetctl.c)
+target_compile_definitions(retargetctl PRIVATE RD_VERSION="${PROJECT_VERSION}")
+install(TARGETS retargetctl RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(FILES ${PROJECT_SOURCE_DIR}/systemd/retargetd.conf.example
+  DESTINATION ${CMAKE_INSTALL_DOCDIR})
+
+# The loopback latency benchmark (bench/latency.sh runs it): N actors
+# streaming at 120 Hz and one subscriber, in one process.
+if(EXISTS ${PROJECT_SOURCE_DIR}/bench/latency.c)
+  add_executable(retargetd-latency ${PROJECT_SOURCE_DIR}/bench/latency.c)
+  target_link_libraries(retargetd-latency PRIVATE retarget rtwire m)
+endif()

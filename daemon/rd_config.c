@@ -1,0 +1,368 @@
+#include "rd_config.h"
+
+#include <errno.h>
+#include <ini.h>
+#include <limits.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "rd_log.h"
+
+void rd_cli_init(rd_cli *c)
+{
+	memset(c, 0, sizeof *c);
+	c->max_subscribers = -1;
+	c->budget_ms = -1;
+	c->log_level = -1;
+	c->busy_poll_us = -1;
+}
+
+static void copy(char *dst, size_t cap, const char *src)
+{
+	snprintf(dst, cap, "%s", src);
+}
+
+void rd_config_defaults(rd_config *c)
+{
+	memset(c, 0, sizeof *c);
+	copy(c->listen, sizeof c->listen, RD_DEFAULT_LISTEN);
+	copy(c->control, sizeof c->control, RD_DEFAULT_CONTROL);
+	c->max_subscribers = 64;
+	c->max_streams = 64;
+	c->subscriber_timeout_ms = 3000;
+	c->stream_timeout_ms = 10000;
+	c->budget_ms = 5.0;
+	c->log_level = RD_LOG_INFO;
+	/* 120 Hz x 128 joints with both contents is < 1000 datagrams/s; one
+	 * process sending 64 such streams from one socket stays below this */
+	c->source_rate = 20000;
+	c->source_burst = 4000;
+	c->busy_poll_us = 0;
+	c->nprofiles = 1;
+	copy(c->profiles[0].name, RD_NAME_LEN, RD_DEFAULT_PROFILE);
+}
+
+const rd_profile_def *rd_config_find_profile(const rd_config *c, const char *name)
+{
+	for (int i = 0; i < c->nprofiles; i++)
+		if (!strcmp(c->profiles[i].name, name))
+			return &c->profiles[i];
+	return NULL;
+}
+
+const rd_profile_def *rd_config_profile_for(const rd_config *c, const char *stream)
+{
+	for (int i = 0; i < c->nrules; i++)
+		if (!strcmp(c->rules[i].stream, stream)) {
+			const rd_profile_def *p = rd_config_find_profile(c, c->rules[i].profile);
+			if (p)
+				return p;
+		}
+	return &c->profiles[0];
+}
+
+/* ------------------------------------------------------------- parsing */
+
+typedef struct parse_ctx {
+	rd_config *c;
+	const char *path;
+	int failed;
+	char msg[RT_ERR_LEN];
+} parse_ctx;
+
+/* inih reports the line of the first handler failure; the message is
+ * kept from that first failure too. */
+static int fail(parse_ctx *p, const char *fmt, const char *a, const char *b)
+{
+	if (!p->failed) {
+		p->failed = 1;
+		snprintf(p->msg, sizeof p->msg, fmt, a, b);
+	}
+	return 0;
+}
+
+static int parse_int(const char *v, long lo, long hi, int *out)
+{
+	char *e;
+	errno = 0;
+	long l = strtol(v, &e, 10);
+	if (!*v || *e || errno || l < lo || l > hi)
+		return -1;
+	*out = (int)l;
+	return 0;
+}
+
+static int parse_double(const char *v, double lo, double hi, double *out)
+{
+	char *e;
+	errno = 0;
+	double d = strtod(v, &e);
+	if (!*v || *e || errno || !isfinite(d) || d < lo || d > hi)
+		return -1;
+	*out = d;
+	return 0;
+}
+
+static int valid_name(const char *s)
+{
+	size_t n = strlen(s);
+	return n > 0 && n < RD_NAME_LEN;
+}
+
+static rd_profile_def *profile_slot(parse_ctx *p, const char *name)
+{
+	rd_config *c = p->c;
+	for (int i = 0; i < c->nprofiles; i++)
+		if (!strcmp(c->profiles[i].name, name))
+			return &c->profiles[i];
+	if (c->nprofiles >= RD_MAX_PROFILES)
+		return NULL;
+	rd_profile_def *d = &c->profiles[c->nprofiles++];
+	memset(d, 0, sizeof *d);
+	copy(d->name, RD_NAME_LEN, name);
+	return d;
+}
+
+/* "scale = LeftForeArm=1.35 RightForeArm=1.35": split on blanks. Each
+ * item is checked for its form here; whether NAME matches a joint is only
+ * known once a skeleton is there (rd_profile.c). */
+static int add_scales(parse_ctx *p, rd_profile_def *d, const char *v)
+{
+	char buf[2048];
+	copy(buf, sizeof buf, v);
+	char *save = NULL;
+	for (char *t = strtok_r(buf, " \t", &save); t; t = strtok_r(NULL, " \t", &save)) {
+		const char *eq = strrchr(t, '=');
+		double f;
+		if (!eq || eq == t || parse_double(eq + 1, 1e-9, 1e9, &f))
+			return fail(p, "[profile %s] scale: '%s' is not NAME=F with F > 0", d->name,
+				    t);
+		if (d->nscales >= RD_MAX_SCALES || strlen(t) >= RD_SCALE_LEN)
+			return fail(p, "[profile %s] scale: too many or too long items (at '%s')",
+				    d->name, t);
+		copy(d->scales[d->nscales++], RD_SCALE_LEN, t);
+	}
+	return 1;
+}
+
+static int daemon_key(parse_ctx *p, const char *k, const char *v)
+{
+	rd_config *c = p->c;
+	if (!strcmp(k, "listen")) {
+		if (strlen(v) >= sizeof c->listen)
+			return fail(p, "[daemon] %s: '%s' is too long", k, v);
+		copy(c->listen, sizeof c->listen, v);
+	} else if (!strcmp(k, "control")) {
+		if (!*v || strlen(v) >= sizeof c->control)
+			return fail(p, "[daemon] %s: '%s' is empty or too long", k, v);
+		copy(c->control, sizeof c->control, v);
+	} else if (!strcmp(k, "max_subscribers")) {
+		if (parse_int(v, 0, 4096, &c->max_subscribers))
+			return fail(p, "[daemon] %s: '%s' is not an integer in 0..4096", k, v);
+	} else if (!strcmp(k, "max_streams")) {
+		if (parse_int(v, 1, 1024, &c->max_streams))
+			return fail(p, "[daemon] %s: '%s' is not an integer in 1..1024", k, v);
+	} else if (!strcmp(k, "subscriber_timeout_ms")) {
+		if (parse_int(v, 100, 3600000, &c->subscriber_timeout_ms))
+			return fail(p, "[daemon] %s: '%s' is not an integer in 100..3600000", k, v);
+	} else if (!strcmp(k, "stream_timeout_ms")) {
+		if (parse_int(v, 100, 86400000, &c->stream_timeout_ms))
+			return fail(p, "[daemon] %s: '%s' is not an integer in 100..86400000", k, v);
+	} else if (!strcmp(k, "budget_ms")) {
+		if (parse_double(v, 0.05, 1000, &c->budget_ms))
+			return fail(p, "[daemon] %s: '%s' is not a number in 0.05..1000", k, v);
+	} else if (!strcmp(k, "log_level")) {
+		int l = rd_log_parse_level(v);
+		if (l < 0)
+			return fail(p, "[daemon] %s: '%s' is not error, warning, notice, info or debug",
+				    k, v);
+		c->log_level = l;
+	} else if (!strcmp(k, "source_rate")) {
+		if (parse_int(v, 1, 100000000, &c->source_rate))
+			return fail(p, "[daemon] %s: '%s' is not a positive integer", k, v);
+	} else if (!strcmp(k, "source_burst")) {
+		if (parse_int(v, 1, 100000000, &c->source_burst))
+			return fail(p, "[daemon] %s: '%s' is not a positive integer", k, v);
+	} else if (!strcmp(k, "busy_poll_us")) {
+		if (parse_int(v, 0, 1000000, &c->busy_poll_us))
+			return fail(p, "[daemon] %s: '%s' is not an integer in 0..1000000", k, v);
+	} else {
+		return fail(p, "[daemon]: unknown key '%s'%s", k, "");
+	}
+	return 1;
+}
+
+static int handler(void *user, const char *section, const char *k, const char *v)
+{
+	parse_ctx *p = user;
+	if (p->failed)
+		return 0;
+	if (!strcmp(section, "daemon"))
+		return daemon_key(p, k, v);
+	if (!strncmp(section, "profile ", 8)) {
+		const char *name = section + 8;
+		while (*name == ' ')
+			name++;
+		if (!valid_name(name))
+			return fail(p, "[%s]: profile name empty or longer than 63 bytes%s", section,
+				    "");
+		rd_profile_def *d = profile_slot(p, name);
+		if (!d)
+			return fail(p, "[%s]: more than 32 profiles%s", section, "");
+		if (!strcmp(k, "target")) {
+			if (strlen(v) >= RD_PATH_LEN)
+				return fail(p, "[%s] target: path too long%s", section, "");
+			copy(d->target, RD_PATH_LEN, v);
+		} else if (!strcmp(k, "map")) {
+			if (strlen(v) >= RD_PATH_LEN)
+				return fail(p, "[%s] map: path too long%s", section, "");
+			copy(d->map, RD_PATH_LEN, v);
+		} else if (!strcmp(k, "scale")) {
+			return add_scales(p, d, v);
+		} else {
+			return fail(p, "[%s]: unknown key '%s' (target, map, scale)", section, k);
+		}
+		return 1;
+	}
+	if (!strncmp(section, "stream ", 7)) {
+		const char *name = section + 7;
+		while (*name == ' ')
+			name++;
+		if (!valid_name(name))
+			return fail(p, "[%s]: stream name empty or longer than 63 bytes%s", section,
+				    "");
+		if (strcmp(k, "profile"))
+			return fail(p, "[%s]: unknown key '%s' (profile)", section, k);
+		if (!valid_name(v))
+			return fail(p, "[%s] profile: '%s' is not a profile name", section, v);
+		rd_config *c = p->c;
+		rd_stream_rule *r = NULL;
+		for (int i = 0; i < c->nrules && !r; i++)
+			if (!strcmp(c->rules[i].stream, name))
+				r = &c->rules[i];
+		if (!r) {
+			if (c->nrules >= RD_MAX_RULES)
+				return fail(p, "[%s]: more than 256 [stream] sections%s", section, "");
+			r = &c->rules[c->nrules++];
+			copy(r->stream, RD_NAME_LEN, name);
+		}
+		copy(r->profile, RD_NAME_LEN, v);
+		return 1;
+	}
+	return fail(p, "unknown section [%s] (daemon, profile NAME, stream NAME)%s", section, "");
+}
+
+int rd_split_hostport(const char *s, char *host, size_t hcap, char *port, size_t pcap,
+		      rt_err *err)
+{
+	const char *colon;
+	host[0] = 0;
+	if (s[0] == '[') {
+		const char *close = strchr(s, ']');
+		if (!close || close[1] != ':' || !close[2])
+			return rt_err_set(err, RT_ERR_PARSE, "'%s' is not [ADDRESS]:PORT", s);
+		if ((size_t)(close - s - 1) >= hcap)
+			return rt_err_set(err, RT_ERR_PARSE, "'%s': address too long", s);
+		memcpy(host, s + 1, (size_t)(close - s - 1));
+		host[close - s - 1] = 0;
+		colon = close + 1;
+	} else if ((colon = strrchr(s, ':'))) {
+		if ((size_t)(colon - s) >= hcap)
+			return rt_err_set(err, RT_ERR_PARSE, "'%s': host too long", s);
+		memcpy(host, s, (size_t)(colon - s));
+		host[colon - s] = 0;
+	} else {
+		colon = s - 1; /* just a port */
+	}
+	int pn;
+	if (parse_int(colon + 1, 1, 65535, &pn))
+		return rt_err_set(err, RT_ERR_PARSE, "'%s': port is not a number in 1..65535", s);
+	snprintf(port, pcap, "%d", pn);
+	return 0;
+}
+
+static int check(const rd_config *c, rt_err *err)
+{
+	char h[256], pt[16];
+	if (rd_split_hostport(c->listen, h, sizeof h, pt, sizeof pt, err))
+		return RT_ERR_PARSE;
+	for (int i = 0; i < c->nrules; i++)
+		if (!rd_config_find_profile(c, c->rules[i].profile))
+			return rt_err_set(err, RT_ERR_PARSE,
+					  "[stream %s]: profile '%s' is not defined",
+					  c->rules[i].stream, c->rules[i].profile);
+	for (int i = 0; i < c->nprofiles; i++)
+		if (c->profiles[i].map[0] && !c->profiles[i].target[0])
+			return rt_err_set(err, RT_ERR_PARSE,
+					  "[profile %s]: map needs a target (a map pairs the sender's joints with another skeleton's)",
+					  c->profiles[i].name);
+	return 0;
+}
+
+int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err)
+{
+	rd_config_defaults(c);
+	const char *path = cli->config ? cli->config : RD_DEFAULT_CONFIG;
+	FILE *f = fopen(path, "r");
+	if (!f) {
+		if (cli->config || errno != ENOENT)
+			return rt_err_set(err, RT_ERR_IO, "%s: cannot open config: %s", path,
+					  strerror(errno));
+		/* no default file: the embedded defaults */
+	} else {
+		parse_ctx p = {.c = c, .path = path};
+		int line = ini_parse_file(f, handler, &p);
+		fclose(f);
+		if (line != 0)
+			return rt_err_set(err, RT_ERR_PARSE, "%s:%d: %s", path, line,
+					  p.failed ? p.msg : "syntax error (expected [section] or key = value)");
+	}
+
+	if (cli->listen) {
+		if (strlen(cli->listen) >= sizeof c->listen)
+			return rt_err_set(err, RT_ERR_PARSE, "--listen: too long");
+		copy(c->listen, sizeof c->listen, cli->listen);
+	}
+	if (cli->control) {
+		if (!*cli->control || strlen(cli->control) >= sizeof c->control)
+			return rt_err_set(err, RT_ERR_PARSE, "--control: empty or too long");
+		copy(c->control, sizeof c->control, cli->control);
+	}
+	if (cli->max_subscribers >= 0)
+		c->max_subscribers = cli->max_subscribers;
+	if (cli->budget_ms >= 0)
+		c->budget_ms = cli->budget_ms;
+	if (cli->log_level >= 0)
+		c->log_level = cli->log_level;
+	if (cli->busy_poll_us >= 0)
+		c->busy_poll_us = cli->busy_poll_us;
+	if (cli->target || cli->map || cli->nscales) {
+		/* --target/--map/--scale together are the default profile, as
+		 * they are the whole target for the retarget tool */
+		rd_profile_def *d = &c->profiles[0];
+		memset(d, 0, sizeof *d);
+		copy(d->name, RD_NAME_LEN, RD_DEFAULT_PROFILE);
+		if (cli->map && !cli->target)
+			return rt_err_set(err, RT_ERR_PARSE, "--map needs --target");
+		if (cli->target) {
+			if (strlen(cli->target) >= RD_PATH_LEN)
+				return rt_err_set(err, RT_ERR_PARSE, "--target: path too long");
+			copy(d->target, RD_PATH_LEN, cli->target);
+		}
+		if (cli->map) {
+			if (strlen(cli->map) >= RD_PATH_LEN)
+				return rt_err_set(err, RT_ERR_PARSE, "--map: path too long");
+			copy(d->map, RD_PATH_LEN, cli->map);
+		}
+		for (int i = 0; i < cli->nscales; i++) {
+			if (strlen(cli->scales[i]) >= RD_SCALE_LEN)
+				return rt_err_set(err, RT_ERR_PARSE, "--scale: '%s' is too long",
+						  cli->scales[i]);
+			copy(d->scales[d->nscales++], RD_SCALE_LEN, cli->scales[i]);
+		}
+	}
+	return check(c, err);
+}

@@ -1,0 +1,99 @@
+/* retargetd: configuration — embedded defaults, an INI file (libinih) and
+ * command-line overrides, in that order.
+ *
+ *   [daemon]          listen, control, max_subscribers, max_streams,
+ *                     subscriber_timeout_ms, stream_timeout_ms, budget_ms,
+ *                     log_level, source_rate, source_burst, busy_poll_us
+ *   [profile NAME]    target (BVH; absent: the sender's own skeleton), map,
+ *                     scale (space-separated NAME=F list, applied in order)
+ *   [stream NAME]     profile = NAME
+ *
+ * The profile called "default" is what every stream without a [stream]
+ * section gets; without one it is the sender's own skeleton, unscaled.
+ * Everything is checked when read (unknown sections and keys, numbers out
+ * of range, streams naming a profile that does not exist), so a typo is an
+ * error at start or on SIGHUP, never a silently ignored setting.
+ */
+#ifndef RD_CONFIG_H
+#define RD_CONFIG_H
+
+#include "rt_error.h"
+
+#define RD_PATH_LEN 1024
+#define RD_NAME_LEN 64	     /* profile and stream names (RTW_MAX_NAME + 1) */
+#define RD_MAX_PROFILES 32
+#define RD_MAX_RULES 256     /* [stream NAME] sections */
+#define RD_MAX_SCALES 32     /* per profile */
+#define RD_SCALE_LEN 160
+
+#define RD_DEFAULT_CONFIG "/etc/retargetd/retargetd.conf"
+#define RD_DEFAULT_LISTEN "127.0.0.1:7650"
+#define RD_DEFAULT_CONTROL "/run/retargetd/control"
+#define RD_DEFAULT_PROFILE "default"
+
+typedef struct rd_profile_def {
+	char name[RD_NAME_LEN];
+	char target[RD_PATH_LEN]; /* "" : the sender's own skeleton */
+	char map[RD_PATH_LEN];	  /* "" : joints matched by name */
+	int nscales;
+	char scales[RD_MAX_SCALES][RD_SCALE_LEN]; /* "NAME=F" */
+} rd_profile_def;
+
+typedef struct rd_stream_rule {
+	char stream[RD_NAME_LEN];
+	char profile[RD_NAME_LEN];
+} rd_stream_rule;
+
+typedef struct rd_config {
+	char listen[256]; /* HOST:PORT, [V6]:PORT */
+	char control[RD_PATH_LEN];
+	int max_subscribers;
+	int max_streams;
+	int subscriber_timeout_ms;
+	int stream_timeout_ms;
+	double budget_ms;
+	int log_level; /* rd_level */
+	int source_rate;  /* datagrams per second a source may send... */
+	int source_burst; /* ...and in a burst, before it is dropped */
+	int busy_poll_us; /* spin this long after an event before sleeping */
+	int nprofiles;	  /* profiles[0] is always "default" */
+	rd_profile_def profiles[RD_MAX_PROFILES];
+	int nrules;
+	rd_stream_rule rules[RD_MAX_RULES];
+} rd_config;
+
+/* Overrides from the command line; NULL / -1 / 0 count: not given. */
+typedef struct rd_cli {
+	const char *config; /* NULL: RD_DEFAULT_CONFIG, missing is fine */
+	const char *listen;
+	const char *control;
+	const char *target;
+	const char *map;
+	int nscales;
+	const char *scales[RD_MAX_SCALES];
+	int max_subscribers;
+	double budget_ms;
+	int log_level;
+	int busy_poll_us;
+} rd_cli;
+
+void rd_cli_init(rd_cli *c);
+
+/* The embedded defaults. */
+void rd_config_defaults(rd_config *c);
+
+/* Defaults, then the config file, then the command line. A missing
+ * default config file is fine (embedded defaults); a missing file named
+ * with --config is an error. On error c is unspecified. */
+int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err);
+
+/* The profile a stream gets (never NULL: falls back to "default"). */
+const rd_profile_def *rd_config_profile_for(const rd_config *c, const char *stream);
+const rd_profile_def *rd_config_find_profile(const rd_config *c, const char *name);
+
+/* Parse "HOST:PORT" / "[V6]:PORT" / ":PORT" / "PORT" into host and port
+ * strings for getaddrinfo (host "" means the default 127.0.0.1). */
+int rd_split_hostport(const char *s, char *host, size_t hcap, char *port, size_t pcap,
+		      rt_err *err);
+
+#endif

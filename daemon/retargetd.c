@@ -1,0 +1,166 @@
+/* retargetd: the real-time retargeting daemon.
+ *
+ *   retargetd [--config FILE] [--listen HOST:PORT] [--control PATH]
+ *             [--target TGT.bvh [--map MAP]] [--scale NAME=F]...
+ *             [--budget-ms X] [--max-subscribers N] [--log-level L]
+ *             [--busy-poll-us N]
+ *
+ * Exit status: 0 after SIGTERM / SIGINT, 2 bad configuration or options,
+ * 1 other failure (a socket that cannot be bound, ...).
+ */
+#include <errno.h>
+#include <getopt.h>
+#include <limits.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "rd_daemon.h"
+
+#define EXIT_BADINPUT 2
+
+static const char usage_text[] =
+	"Usage: retargetd [options]\n"
+	"\n"
+	"Receive live streams of joint positions over UDP, retarget every frame onto\n"
+	"its profile's target skeleton within a time budget, and publish the poses to\n"
+	"subscribers (see proto/PROTOCOL.md). Runs on embedded defaults without a\n"
+	"config file: UDP 127.0.0.1:7650, every stream onto the sender's own skeleton.\n"
+	"\n"
+	"  -c, --config FILE      INI configuration (default " RD_DEFAULT_CONFIG ";\n"
+	"                         a missing default file means the embedded defaults)\n"
+	"  -l, --listen HOST:PORT UDP address for senders and subscribers\n"
+	"                         (default " RD_DEFAULT_LISTEN "; [V6ADDR]:PORT for IPv6)\n"
+	"      --control PATH     control socket for retargetctl\n"
+	"                         (default " RD_DEFAULT_CONTROL ")\n"
+	"Default profile (as the retarget tool; together they replace the config's\n"
+	"[profile default]):\n"
+	"  -t, --target TGT.bvh   retarget onto TGT.bvh's HIERARCHY, joints by name\n"
+	"  -m, --map MAP          joint-name map, one 'SOURCE TARGET' per line\n"
+	"  -s, --scale NAME=F     multiply the bones leaving joint NAME (a glob) by F;\n"
+	"                         repeatable, applied in order\n"
+	"Limits:\n"
+	"      --budget-ms X      receive-to-publish budget per frame (default 5)\n"
+	"      --max-subscribers N  (default 64)\n"
+	"      --log-level L      error, warning, notice, info (default), debug\n"
+	"      --busy-poll-us N   after each event, poll for N microseconds before\n"
+	"                         sleeping: a CPU for lower latency (default 0)\n"
+	"  -h, --help             this help\n"
+	"  -V, --version          print the version\n"
+	"\n"
+	"Signals: SIGTERM / SIGINT stop; SIGHUP re-reads the config (streams whose\n"
+	"profile did not change keep running untouched).\n"
+	"Exit status: 0 stopped by a signal, 2 bad options or configuration, 1 failure.\n";
+
+static int bad(const char *fmt, const char *a)
+{
+	fprintf(stderr, "retargetd: ");
+	fprintf(stderr, fmt, a);
+	fprintf(stderr, "\nTry 'retargetd --help'.\n");
+	return EXIT_BADINPUT;
+}
+
+static int parse_args(int argc, char **argv, rd_cli *c)
+{
+	enum { O_CONTROL = 256, O_BUDGET, O_MAXSUB, O_LOGLEVEL, O_BUSY };
+	static const struct option lo[] = {
+		{"config", required_argument, 0, 'c'},
+		{"listen", required_argument, 0, 'l'},
+		{"control", required_argument, 0, O_CONTROL},
+		{"target", required_argument, 0, 't'},
+		{"map", required_argument, 0, 'm'},
+		{"scale", required_argument, 0, 's'},
+		{"budget-ms", required_argument, 0, O_BUDGET},
+		{"max-subscribers", required_argument, 0, O_MAXSUB},
+		{"log-level", required_argument, 0, O_LOGLEVEL},
+		{"busy-poll-us", required_argument, 0, O_BUSY},
+		{"help", no_argument, 0, 'h'},
+		{"version", no_argument, 0, 'V'},
+		{0, 0, 0, 0},
+	};
+	rd_cli_init(c);
+	int o;
+	opterr = 0;
+	while ((o = getopt_long(argc, argv, ":c:l:t:m:s:hV", lo, NULL)) != -1) {
+		switch (o) {
+		case 'c': c->config = optarg; break;
+		case 'l': c->listen = optarg; break;
+		case O_CONTROL: c->control = optarg; break;
+		case 't': c->target = optarg; break;
+		case 'm': c->map = optarg; break;
+		case 's':
+			if (c->nscales >= RD_MAX_SCALES)
+				return bad("too many --scale options (at most 32)%s", "");
+			c->scales[c->nscales++] = optarg;
+			break;
+		case O_BUDGET: {
+			char *e;
+			errno = 0;
+			double v = strtod(optarg, &e);
+			if (!*optarg || *e || errno || !isfinite(v) || v < 0.05 || v > 1000)
+				return bad("--budget-ms: '%s' is not a number in 0.05..1000", optarg);
+			c->budget_ms = v;
+			break;
+		}
+		case O_MAXSUB: {
+			char *e;
+			errno = 0;
+			long v = strtol(optarg, &e, 10);
+			if (!*optarg || *e || errno || v < 0 || v > 4096)
+				return bad("--max-subscribers: '%s' is not an integer in 0..4096", optarg);
+			c->max_subscribers = (int)v;
+			break;
+		}
+		case O_BUSY: {
+			char *e;
+			errno = 0;
+			long v = strtol(optarg, &e, 10);
+			if (!*optarg || *e || errno || v < 0 || v > 1000000)
+				return bad("--busy-poll-us: '%s' is not an integer in 0..1000000", optarg);
+			c->busy_poll_us = (int)v;
+			break;
+		}
+		case O_LOGLEVEL:
+			c->log_level = rd_log_parse_level(optarg);
+			if (c->log_level < 0)
+				return bad("--log-level: '%s' is not error, warning, notice, info or debug",
+					   optarg);
+			break;
+		case 'h': fputs(usage_text, stdout); exit(0);
+		case 'V': printf("retargetd %s\n", RD_VERSION); exit(0);
+		case ':': return bad("option '%s' needs an argument", argv[optind - 1]);
+		default: return bad("unknown option '%s'", argv[optind - 1]);
+		}
+	}
+	if (optind < argc)
+		return bad("unexpected argument '%s'", argv[optind]);
+	if (c->map && !c->target)
+		return bad("%s--map needs --target", "");
+	return 0;
+}
+
+int main(int argc, char **argv)
+{
+	rd_cli cli;
+	int rc = parse_args(argc, argv, &cli);
+	if (rc)
+		return rc;
+	rd_log_init(cli.log_level >= 0 ? (rd_level)cli.log_level : RD_LOG_INFO);
+
+	/* ~0.5 MB of batch buffers and arena: not on the stack */
+	static rd_daemon d;
+	rt_err err;
+	rc = rd_daemon_init(&d, &cli, &err);
+	if (rc) {
+		rd_log(RD_LOG_ERR, "%s", err.msg);
+		rd_daemon_free(&d);
+		return rc == RT_ERR_PARSE || rc == RT_ERR_MISMATCH || rc == RT_ERR_INVALID
+			       ? EXIT_BADINPUT
+			       : 1;
+	}
+	rc = rd_daemon_run(&d);
+	rd_daemon_free(&d);
+	rd_log(RD_LOG_INFO, "stopped");
+	return rc ? 1 : 0;
+}

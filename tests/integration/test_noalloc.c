@@ -1,0 +1,76 @@
+/* The receive -> solve -> publish path allocates nothing: the daemon runs
+ * under an LD_PRELOAD shim counting malloc/calloc/realloc, once streaming
+ * 241 frames to a subscriber and once 723 (the take three times), each
+ * with one announcement and one subscription; the two counts must be
+ * equal. */
+#include <signal.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include "rdt.h"
+
+static long run(const char *exe, const char *bvh, int frames)
+{
+	rdt_daemon d;
+	if (rdt_daemon_start(&d, exe, NULL))
+		return -1;
+	rdt_sub u;
+	rdt_sub_open(&u, d.port, NULL, 0, 0);
+	rdt_sub_pump(&u, 100);
+	rdt_sender s;
+	if (rdt_sender_open(&s, bvh, "actor", d.port))
+		return -1;
+	rdt_sender_announce(&s);
+	rdt_sub_pump(&u, 50);
+	for (int f = 0; f < frames; f++) {
+		rdt_sender_frame(&s, 1 + f % (s.bvh.nframes - 1), (uint64_t)f, rdt_now_ns(), NULL, NULL);
+		rdt_sub_pump(&u, 2);
+	}
+	rdt_sub_pump(&u, 200);
+	rdt_sstream *st = rdt_sub_stream(&u, "actor");
+	rdt_note("%d frames sent, %ld poses received", frames, st ? st->poses : 0);
+	/* the point is the path being used, not every frame (a loaded
+	 * machine may overrun some) */
+	RDT_CHECK(st && st->poses >= frames / 2, "poses %ld", st ? st->poses : 0);
+	rdt_sender_close(&s);
+	rdt_sub_close(&u, 1);
+	/* the count is written at exit, to the log rdt_daemon_stop removes:
+	 * read it first by keeping a copy */
+	char keep[200];
+	snprintf(keep, sizeof keep, "%s.keep", d.log);
+	kill(d.pid, SIGTERM);
+	int st_;
+	waitpid(d.pid, &st_, 0);
+	d.pid = 0;
+	rename(d.log, keep);
+	rdt_daemon_stop(&d);
+	FILE *f = fopen(keep, "r");
+	long n = -1;
+	char line[512];
+	while (f && fgets(line, sizeof line, f))
+		if (!strncmp(line, "ALLOCS ", 7))
+			n = atol(line + 7);
+	if (f)
+		fclose(f);
+	unlink(keep);
+	return n;
+}
+
+int main(int argc, char **argv)
+{
+	if (argc < 5) {
+		fprintf(stderr, "usage: %s RETARGETD DATA_DIR RETARGETCTL PRELOAD.so\n", argv[0]);
+		return 2;
+	}
+	char bvh[1024], env[1100];
+	snprintf(bvh, sizeof bvh, "%s/cmu-mb_13_29-short.bvh", argv[2]);
+	snprintf(env, sizeof env, "LD_PRELOAD=%s", argv[4]);
+	rdt_daemon_env = env;
+	long a = run(argv[1], bvh, 241), b = run(argv[1], bvh, 723);
+	rdt_note("allocations: %ld with 241 frames, %ld with 723", a, b);
+	RDT_CHECK(a > 0 && b > 0, "no count (the shim did not load?)");
+	RDT_CHECK(a == b, "%ld allocations more for 482 more frames", b - a);
+	return rdt_failures ? 1 : 0;
+}

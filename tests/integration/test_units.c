@@ -1,0 +1,172 @@
+/* The daemon's self-contained modules, without sockets: histogram
+ * quantiles, cookies, configuration (defaults, file, command line, errors
+ * with their line), HOST:PORT parsing. */
+#include <arpa/inet.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "rd_config.h"
+#include "rd_cookie.h"
+#include "rd_hist.h"
+#include "rd_log.h"
+#include "rdt.h"
+
+static void hist(void)
+{
+	static rd_hist h;
+	rd_hist_reset(&h);
+	RDT_CHECK(rd_hist_quantile(&h, 0.5) == 0, "empty histogram");
+	for (int i = 1; i <= 1000; i++)
+		rd_hist_add(&h, i); /* 1 .. 1000 us */
+	double p50 = rd_hist_quantile(&h, 0.5), p99 = rd_hist_quantile(&h, 0.99);
+	RDT_CHECK(fabs(p50 - 500) <= 500 * 0.04, "p50 %.1f", p50);
+	RDT_CHECK(fabs(p99 - 990) <= 990 * 0.04, "p99 %.1f", p99);
+	RDT_CHECK(rd_hist_quantile(&h, 1) == 1000, "max %.1f", rd_hist_quantile(&h, 1));
+	rd_hist_reset(&h);
+	for (int i = 0; i < 100; i++)
+		rd_hist_add(&h, 10.5);
+	RDT_CHECK(rd_hist_quantile(&h, 0.99) == 10.5, "below the bucket top: the max");
+	rd_hist_add(&h, 1e12); /* past the last octave */
+	rd_hist_add(&h, -5);   /* clock skew */
+	rd_hist_add(&h, NAN);
+	RDT_CHECK(h.n == 103, "every sample counted");
+}
+
+static void cookie(void)
+{
+	rd_cookie_jar j;
+	rt_err err;
+	RDT_CHECK(rd_cookie_init(&j, 1000, &err) == 0, "init");
+	struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons(4000)};
+	inet_pton(AF_INET, "127.0.0.1", &a.sin_addr);
+	struct sockaddr_in b = a;
+	b.sin_port = htons(4001);
+	const struct sockaddr *pa = (const struct sockaddr *)&a, *pb = (const struct sockaddr *)&b;
+	uint64_t c = rd_cookie_make(&j, pa, sizeof a, 1000);
+	RDT_CHECK(c != 0, "never 0");
+	RDT_CHECK(rd_cookie_check(&j, pa, sizeof a, 1000, c), "valid now");
+	RDT_CHECK(!rd_cookie_check(&j, pb, sizeof b, 1000, c), "another port");
+	RDT_CHECK(!rd_cookie_check(&j, pa, sizeof a, 1000, c ^ 1), "another value");
+	RDT_CHECK(!rd_cookie_check(&j, pa, sizeof a, 1000, 0), "0");
+	RDT_CHECK(rd_cookie_check(&j, pa, sizeof a, 1000 + RD_COOKIE_BUCKET_S, c), "next bucket");
+	RDT_CHECK(!rd_cookie_check(&j, pa, sizeof a, 1000 + 3 * RD_COOKIE_BUCKET_S, c), "expired");
+	/* rotation: the previous secret still counts once */
+	rd_cookie_tick(&j, 1000 + RD_COOKIE_ROTATE_S);
+	uint64_t c2 = rd_cookie_make(&j, pa, sizeof a, 1000 + RD_COOKIE_ROTATE_S);
+	RDT_CHECK(c2 != c, "a new secret makes another cookie");
+	RDT_CHECK(rd_cookie_check(&j, pa, sizeof a, 1000 + RD_COOKIE_ROTATE_S, c2), "new cookie");
+	/* SipHash-2-4 reference vector: key 00..0f, message 00..0e */
+	uint64_t k[2] = {0x0706050403020100ull, 0x0f0e0d0c0b0a0908ull};
+	unsigned char m[15];
+	for (int i = 0; i < 15; i++)
+		m[i] = (unsigned char)i;
+	RDT_CHECK(rd_siphash(k, m, 15) == 0xa129ca6149be45e5ull, "SipHash-2-4 test vector");
+}
+
+static const char *write_tmp(const char *text)
+{
+	static char path[64];
+	snprintf(path, sizeof path, "/tmp/rdt-units-%d.conf", (int)getpid());
+	FILE *f = fopen(path, "w");
+	fputs(text, f);
+	fclose(f);
+	return path;
+}
+
+static void config(void)
+{
+	static rd_config c;
+	rd_cli cli;
+	rt_err err;
+	rd_cli_init(&cli);
+	cli.config = "/dev/null";
+	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "empty config: %s", err.msg);
+	RDT_CHECK(!strcmp(c.listen, "127.0.0.1:7650") && c.max_subscribers == 64 &&
+			  c.subscriber_timeout_ms == 3000 && c.stream_timeout_ms == 10000 &&
+			  c.budget_ms == 5 && c.nprofiles == 1 && !c.profiles[0].target[0],
+		  "embedded defaults");
+
+	cli.config = write_tmp("# a comment\n[daemon]\nlisten = 127.0.0.1:9000\nbudget_ms = 4.5\n"
+			       "max_subscribers = 8\nlog_level = debug\nbusy_poll_us = 500\n\n[profile long]\n"
+			       "scale = LeftForeArm=1.5 RightForeArm=1.5\nscale = Head=0.9\n\n"
+			       "[profile default]\nscale = *Leg=1.1\n\n[stream a1]\nprofile = long\n");
+	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "a full config: %s", err.msg);
+	RDT_CHECK(!strcmp(c.listen, "127.0.0.1:9000") && c.budget_ms == 4.5 &&
+			  c.max_subscribers == 8 && c.log_level == RD_LOG_DEBUG && c.busy_poll_us == 500,
+		  "[daemon] read");
+	const rd_profile_def *p = rd_config_profile_for(&c, "a1");
+	RDT_CHECK(p && !strcmp(p->name, "long") && p->nscales == 3 &&
+			  !strcmp(p->scales[2], "Head=0.9"),
+		  "[profile long] and [stream a1]");
+	p = rd_config_profile_for(&c, "other");
+	RDT_CHECK(p == &c.profiles[0] && p->nscales == 1, "other streams: [profile default]");
+
+	/* the command line wins; --scale replaces the default profile */
+	cli.listen = "127.0.0.1:9100";
+	cli.budget_ms = 3;
+	cli.scales[cli.nscales++] = "*ForeArm=1.35";
+	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "with flags: %s", err.msg);
+	RDT_CHECK(!strcmp(c.listen, "127.0.0.1:9100") && c.budget_ms == 3 &&
+			  c.profiles[0].nscales == 1 && !strcmp(c.profiles[0].scales[0], "*ForeArm=1.35"),
+		  "flags override the file");
+
+	static const struct {
+		const char *text, *want;
+	} bad[] = {
+		{"[daemon]\nbudget = 5\n", ":2: [daemon]: unknown key 'budget'"},
+		{"[daemon]\n\nmax_subscribers = many\n", ":3: [daemon] max_subscribers"},
+		{"[daemon]\nbudget_ms = 0\n", ":2: [daemon] budget_ms"},
+		{"[daemon]\nbusy_poll_us = -1\n", ":2: [daemon] busy_poll_us"},
+		{"[demon]\nx = 1\n", ":2: unknown section [demon]"},
+		{"[profile p]\nscale = Arm\n", ":2: [profile p] scale: 'Arm'"},
+		{"[profile p]\nscale = Arm=-1\n", ":2: [profile p] scale"},
+		{"[profile p]\nmap = x.map\n", "[profile p]: map needs a target"},
+		{"[stream s]\nprofile = nope\n", "[stream s]: profile 'nope' is not defined"},
+		{"[daemon]\nlisten = 127.0.0.1:99999\n", "port is not a number"},
+		{"not an ini line\n", ":1: syntax error"},
+	};
+	rd_cli_init(&cli);
+	for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
+		cli.config = write_tmp(bad[i].text);
+		int rc = rd_config_build(&c, &cli, &err);
+		RDT_CHECK(rc != 0 && strstr(err.msg, bad[i].want), "bad config %zu: got '%s', want '%s'",
+			  i, rc ? err.msg : "(accepted)", bad[i].want);
+	}
+	cli.config = "/nonexistent/retargetd.conf";
+	RDT_CHECK(rd_config_build(&c, &cli, &err) != 0 && strstr(err.msg, "nonexistent"),
+		  "an explicit config that is missing");
+	unlink(write_tmp(""));
+}
+
+static void hostport(void)
+{
+	char h[64], p[16];
+	rt_err err;
+	RDT_CHECK(!rd_split_hostport("127.0.0.1:7650", h, sizeof h, p, sizeof p, &err) &&
+			  !strcmp(h, "127.0.0.1") && !strcmp(p, "7650"),
+		  "v4");
+	RDT_CHECK(!rd_split_hostport("[::1]:7651", h, sizeof h, p, sizeof p, &err) &&
+			  !strcmp(h, "::1") && !strcmp(p, "7651"),
+		  "v6");
+	RDT_CHECK(!rd_split_hostport("7652", h, sizeof h, p, sizeof p, &err) && !h[0] &&
+			  !strcmp(p, "7652"),
+		  "port only");
+	RDT_CHECK(rd_split_hostport("host:", h, sizeof h, p, sizeof p, &err), "no port");
+	RDT_CHECK(rd_split_hostport("[::1]7650", h, sizeof h, p, sizeof p, &err), "bad v6");
+	RDT_CHECK(rd_split_hostport("h:0", h, sizeof h, p, sizeof p, &err), "port 0");
+}
+
+int main(void)
+{
+	rd_log_init(RD_LOG_ERR);
+	hist();
+	cookie();
+	config();
+	hostport();
+	if (rdt_failures)
+		fprintf(stderr, "%d failures\n", rdt_failures);
+	return rdt_failures ? 1 : 0;
+}

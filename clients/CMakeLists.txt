@@ -1,5 +1,5 @@
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/retarget.c)
-  add_executable(retarget-tool retarget.c)
+  add_executable(retarget-tool retarget.c outfile.c)
   set_target_properties(retarget-tool PROPERTIES OUTPUT_NAME retarget)
   target_link_libraries(retarget-tool PRIVATE retarget)
   target_compile_definitions(retarget-tool PRIVATE RT_VERSION="${PROJECT_VERSION}")
@@ -40,7 +40,7 @@ add_executable(retarget-send retarget-send.c)
 target_link_libraries(retarget-send PRIVATE rtclient retarget)
 target_compile_definitions(retarget-send PRIVATE RT_VERSION="${PROJECT_VERSION}")
 
-add_executable(retarget-sub retarget-sub.c)
+add_executable(retarget-sub retarget-sub.c outfile.c)
 target_link_libraries(retarget-sub PRIVATE rtclient retarget)
 target_compile_definitions(retarget-sub PRIVATE RT_VERSION="${PROJECT_VERSION}")
 

@@ -25,6 +25,7 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "outfile.h"
 #include "rt_bvh.h"
 #include "rt_math.h"
 #include "rtc.h"
@@ -175,67 +176,6 @@ static int parse_args(int argc, char **argv, opts *o)
 		return bad("%s--record needs rotations: use --content rotations or both", "");
 	if (o->record && o->jsonl && !strcmp(o->record, o->jsonl))
 		return bad("--record and --jsonl are the same file '%s'", o->record);
-	return 0;
-}
-
-/* ------------------------------------------------------ atomic output */
-
-typedef struct outfile {
-	char tmp[PATH_MAX];
-	const char *path;
-	FILE *f;
-} outfile;
-
-static int outfile_open(outfile *o, const char *path)
-{
-	o->path = path;
-	int n = snprintf(o->tmp, sizeof o->tmp, "%s.tmpXXXXXX", path);
-	if (n < 0 || (size_t)n >= sizeof o->tmp) {
-		fprintf(stderr, "retarget-sub: %s: path too long\n", path);
-		return -1;
-	}
-	int fd = mkstemp(o->tmp);
-	if (fd < 0) {
-		fprintf(stderr, "retarget-sub: %s: cannot create: %s\n", path, strerror(errno));
-		return -1;
-	}
-	o->f = fdopen(fd, "w");
-	if (!o->f) {
-		close(fd);
-		unlink(o->tmp);
-		fprintf(stderr, "retarget-sub: %s: %s\n", path, strerror(errno));
-		return -1;
-	}
-	return 0;
-}
-
-static void outfile_abort(outfile *o)
-{
-	if (o->f) {
-		fclose(o->f);
-		o->f = NULL;
-		unlink(o->tmp);
-	}
-}
-
-static int outfile_commit(outfile *o)
-{
-	int bad_ = fflush(o->f) != 0 || ferror(o->f) || fsync(fileno(o->f)) != 0;
-	int e = errno;
-	if (fclose(o->f) != 0 && !bad_) {
-		bad_ = 1;
-		e = errno;
-	}
-	o->f = NULL;
-	if (!bad_ && rename(o->tmp, o->path) != 0) {
-		bad_ = 1;
-		e = errno;
-	}
-	if (bad_) {
-		unlink(o->tmp);
-		fprintf(stderr, "retarget-sub: %s: write failed: %s\n", o->path, strerror(e));
-		return -1;
-	}
 	return 0;
 }
 
@@ -437,9 +377,9 @@ int main(int argc, char **argv)
 		return rc;
 
 	outfile ob = {0}, oj = {0};
-	if (o.record && outfile_open(&ob, o.record))
+	if (o.record && outfile_open(&ob, "retarget-sub", o.record))
 		return 1;
-	if (o.jsonl && outfile_open(&oj, o.jsonl)) {
+	if (o.jsonl && outfile_open(&oj, "retarget-sub", o.jsonl)) {
 		outfile_abort(&ob);
 		return 1;
 	}

@@ -16,6 +16,7 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "outfile.h"
 #include "rt_bvh.h"
 #include "rt_math.h"
 #include "rt_metrics.h"
@@ -164,67 +165,6 @@ static int parse_args(int argc, char **argv, opts *o)
 		return bad("%sno output given (-o OUT.bvh)", "");
 	if (o->map && !o->target)
 		return bad("%s--map needs --target", "");
-	return 0;
-}
-
-/* ------------------------------------------------------ atomic output */
-
-typedef struct outfile {
-	char tmp[PATH_MAX];
-	const char *path;
-	FILE *f;
-} outfile;
-
-static int outfile_open(outfile *o, const char *path)
-{
-	o->path = path;
-	int n = snprintf(o->tmp, sizeof o->tmp, "%s.tmpXXXXXX", path);
-	if (n < 0 || (size_t)n >= sizeof o->tmp) {
-		fprintf(stderr, "retarget: %s: path too long\n", path);
-		return -1;
-	}
-	int fd = mkstemp(o->tmp);
-	if (fd < 0) {
-		fprintf(stderr, "retarget: %s: cannot create: %s\n", path, strerror(errno));
-		return -1;
-	}
-	o->f = fdopen(fd, "w");
-	if (!o->f) {
-		close(fd);
-		unlink(o->tmp);
-		fprintf(stderr, "retarget: %s: %s\n", path, strerror(errno));
-		return -1;
-	}
-	return 0;
-}
-
-static void outfile_abort(outfile *o)
-{
-	if (o->f) {
-		fclose(o->f);
-		o->f = NULL;
-		unlink(o->tmp);
-	}
-}
-
-static int outfile_commit(outfile *o)
-{
-	int bad_ = fflush(o->f) != 0 || ferror(o->f) || fsync(fileno(o->f)) != 0;
-	int e = errno;
-	if (fclose(o->f) != 0 && !bad_) {
-		bad_ = 1;
-		e = errno;
-	}
-	o->f = NULL;
-	if (!bad_ && rename(o->tmp, o->path) != 0) {
-		bad_ = 1;
-		e = errno;
-	}
-	if (bad_) {
-		unlink(o->tmp);
-		fprintf(stderr, "retarget: %s: write failed: %s\n", o->path, strerror(e));
-		return -1;
-	}
 	return 0;
 }
 
@@ -403,7 +343,7 @@ int main(int argc, char **argv)
 	}
 
 	outfile so = {0};
-	if (o.stats && outfile_open(&so, o.stats))
+	if (o.stats && outfile_open(&so, "retarget", o.stats))
 		return 1;
 
 	int show = !o.quiet && isatty(STDERR_FILENO) && nf >= 200;
@@ -450,7 +390,7 @@ int main(int argc, char **argv)
 	}
 
 	outfile ob;
-	if (outfile_open(&ob, o.out)) {
+	if (outfile_open(&ob, "retarget", o.out)) {
 		outfile_abort(&so);
 		return 1;
 	}

@@ -428,68 +428,130 @@ void rt_solver_set_anchor(rt_solver *s, const double (*a)[3], double mu)
 	s->mu = mu;
 }
 
+/* Passes 1-3 of build_minv (below) on M in the upper triangle of m. */
+static inline __attribute__((always_inline)) int
+factor_invert(int n, int np, double *restrict m, double *restrict r, double *restrict inv)
+{
+	for (int j = 0; j < n; j++)
+		r[j] = m[(size_t)j * n + j]; /* for the relative pivot test */
+
+	/* 1. Cholesky: row j of U from row j of the updated M, then the
+	 * trailing upper triangle loses the outer product of that row. */
+	for (int j = 0; j < n; j++) {
+		double *restrict uj = m + (size_t)j * n;
+		double dj = uj[j];
+		if (!(dj > 1e-12 * (1.0 + fabs(r[j])))) /* r[j]: M_jj */
+			return RT_ERR_INVALID;
+		dj = sqrt(dj);
+		const double id = 1.0 / dj;
+		uj[j] = dj;
+		r[j] = id;
+		for (int k = j + 1; k < n; k++)
+			uj[k] *= id;
+		for (int i = j + 1; i < n; i++) {
+			double *restrict ui = m + (size_t)i * n;
+			const double c = uj[i];
+			for (int k = i; k < n; k++)
+				ui[k] -= c * uj[k];
+		}
+	}
+
+	/* 2. W = L^-1, L = U^T: W_i. = (e_i - sum_{k<i} U_ki W_k.) / U_ii. */
+	for (int i = 0; i < n; i++) {
+		double *restrict wi = m + (size_t)i * n;
+		for (int k = 0; k < i; k++)
+			wi[k] = 0;
+		for (int k = 0; k < i; k++) {
+			const double *restrict wk = m + (size_t)k * n;
+			const double c = m[(size_t)k * n + i]; /* U_ki, upper */
+			for (int j = 0; j <= k; j++)
+				wi[j] -= c * wk[j];
+		}
+		for (int k = 0; k < i; k++)
+			wi[k] *= r[i];
+		wi[i] = r[i];
+	}
+
+	/* 3. M^-1 = W^T W, lower triangle. */
+	for (int i = 0; i < n; i++) {
+		double *restrict zi = inv + (size_t)i * np;
+		for (int j = 0; j < np; j++)
+			zi[j] = 0;
+		for (int l = i; l < n; l++) {
+			const double *restrict wl = m + (size_t)l * n;
+			const double c = wl[i];
+			for (int j = 0; j <= i; j++)
+				zi[j] += c * wl[j];
+		}
+	}
+	for (int i = 0; i < n; i++)
+		for (int j = i + 1; j < n; j++)
+			inv[(size_t)i * np + j] = inv[(size_t)j * np + i];
+	return 0;
+}
+
+static int factor_invert_base(int n, int np, double *m, double *r, double *inv)
+{
+	return factor_invert(n, np, m, r, inv);
+}
+
+#if RT_SOLVER_AVX2
+/* The same code compiled for AVX2 (four doubles per vector step; the
+ * loops are the same axpys, no FMA contraction under -std=c17). */
+RT_AVX2_FN static int factor_invert_avx2(int n, int np, double *m, double *r, double *inv)
+{
+	return factor_invert(n, np, m, r, inv);
+}
+#endif
+
 /* Rebuild M^-1 = (L(w) + mu I + 11^T / n)^-1 from the current weights into
  * the buffers allocated by rt_solver_precondition. The Laplacian is
  * singular along the translations (the all-ones vector); the rank-one
  * term makes M invertible without changing it on mean-free vectors, where
  * the gradient of the stress lives. O(n^3), no allocation. Returns 0 or
  * RT_ERR_INVALID when M is not positive definite (a weighted pair graph
- * that is not connected, and no anchor). */
+ * that is not connected, and no anchor).
+ *
+ * Three n^3/6 passes, each an axpy over contiguous row segments (so GCC
+ * vectorises them without reassociating anything), all in the n x n
+ * scratch matrix S (row-major) plus its n extra doubles r[]:
+ *
+ *   1. M = U^T U (Cholesky, right-looking, row form): U in the upper
+ *      triangle of S, r[j] = 1 / U_jj (before: M_jj, for the pivot test);
+ *   2. W = U^-T (lower triangular) row by row, into the lower triangle of
+ *      S including the diagonal (U_jj is no longer needed there);
+ *   3. M^-1 = U^-1 U^-T = W^T W, lower triangle row by row
+ *      (M^-1_i. = sum_{l >= i} W_li W_l.), then mirrored. */
 static int build_minv(rt_solver *s)
 {
 	const int n = s->n, np = pad_n(n);
 	const double *w = s->w, mu = s->mu_pre;
-	double *m = s->pre_scratch, *col = s->pre_scratch + (size_t)n * n, *inv = s->minv;
-	memset(m, 0, (size_t)n * n * sizeof *m);
+	double *restrict m = s->pre_scratch, *restrict r = s->pre_scratch + (size_t)n * n;
+	double *restrict inv = s->minv;
+
+	/* M, upper triangle. 1/n: unit weight on the translations. With
+	 * weights far from 1 (below 1e-11 or above 1e13) this term would make
+	 * M look singular or dominate it; scaling it with the weights was
+	 * tried and made the warm-started solves converge slightly worse on
+	 * real takes. */
+	for (int u = 0; u < n; u++) {
+		double *row = m + (size_t)u * n;
+		for (int v = u; v < n; v++)
+			row[v] = 1.0 / n;
+		row[u] += mu;
+	}
 	for (int u = 0, k = 0; u < n; u++)
 		for (int v = u + 1; v < n; v++, k++) {
-			m[u * n + v] -= w[k];
-			m[v * n + u] -= w[k];
-			m[u * n + u] += w[k];
-			m[v * n + v] += w[k];
+			m[(size_t)u * n + v] -= w[k];
+			m[(size_t)u * n + u] += w[k];
+			m[(size_t)v * n + v] += w[k];
 		}
-	/* 1/n: unit weight on the translations. With weights far from 1
-	 * (below 1e-11 or above 1e13) this term would make M look singular
-	 * or dominate it; scaling it with the weights was tried and made the
-	 * warm-started solves converge slightly worse on real takes. */
-	for (int i = 0; i < n * n; i++)
-		m[i] += 1.0 / n;
-	for (int i = 0; i < n; i++)
-		m[i * n + i] += mu;
-	/* Cholesky in place (lower triangle): M = R R^T */
-	for (int j = 0; j < n; j++) {
-		double dj = m[j * n + j];
-		for (int k = 0; k < j; k++)
-			dj -= m[j * n + k] * m[j * n + k];
-		if (!(dj > 1e-12 * (1.0 + fabs(m[j * n + j]))))
-			return RT_ERR_INVALID;
-		dj = sqrt(dj);
-		m[j * n + j] = dj;
-		for (int i = j + 1; i < n; i++) {
-			double a = m[i * n + j];
-			for (int k = 0; k < j; k++)
-				a -= m[i * n + k] * m[j * n + k];
-			m[i * n + j] = a / dj;
-		}
-	}
-	/* M^-1, column by column: solve R R^T x = e_c */
-	for (int c = 0; c < n; c++) {
-		for (int i = 0; i < n; i++) {
-			double a = i == c ? 1.0 : 0.0;
-			for (int k = 0; k < i; k++)
-				a -= m[i * n + k] * col[k];
-			col[i] = a / m[i * n + i];
-		}
-		for (int i = n - 1; i >= 0; i--) {
-			double a = col[i];
-			for (int k = i + 1; k < n; k++)
-				a -= m[k * n + i] * col[k];
-			col[i] = a / m[i * n + i];
-		}
-		for (int i = 0; i < np; i++)
-			inv[c * np + i] = i < n ? col[i] : 0.0;
-	}
-	return 0;
+
+#if RT_SOLVER_AVX2
+	if (have_avx2())
+		return factor_invert_avx2(n, np, m, r, inv);
+#endif
+	return factor_invert_base(n, np, m, r, inv);
 }
 
 int rt_solver_precondition(rt_solver *s, int on, double mu, rt_err *err)
@@ -524,9 +586,12 @@ int rt_solver_precondition(rt_solver *s, int on, double mu, rt_err *err)
 
 /* z = M^-1 g for the three coordinate blocks. Column form (z += M^-1[:,j]
  * g_j; M^-1 is symmetric so a column is a row): the inner loop is a
- * contiguous axpy that vectorises without reassociating sums. */
-static void apply_minv(int n, int np, const double *restrict minv, const double *restrict g,
-                       double *restrict z)
+ * contiguous axpy that vectorises without reassociating sums. Compiled
+ * twice, like factor_invert: the AVX2 copy does the same operations in the
+ * same order (no contraction), so both give the same bits. */
+static inline __attribute__((always_inline)) void
+apply_minv_body(int n, int np, const double *restrict minv, const double *restrict g,
+                double *restrict z)
 {
 	memset(z, 0, 3 * (size_t)np * sizeof *z);
 	for (int j = 0; j < n; j++) {
@@ -539,6 +604,26 @@ static void apply_minv(int n, int np, const double *restrict minv, const double 
 			zz[i] += c[i] * gz;
 		}
 	}
+}
+
+#if RT_SOLVER_AVX2
+RT_AVX2_FN static void apply_minv_avx2(int n, int np, const double *minv, const double *g,
+                                       double *z)
+{
+	apply_minv_body(n, np, minv, g, z);
+}
+#endif
+
+static void apply_minv(int simd, int n, int np, const double *minv, const double *g, double *z)
+{
+#if RT_SOLVER_AVX2
+	if (simd) {
+		apply_minv_avx2(n, np, minv, g, z);
+		return;
+	}
+#endif
+	(void)simd;
+	apply_minv_body(n, np, minv, g, z);
 }
 
 int rt_solver_init(rt_solver *s, int n, const double *w, rt_err *err)
@@ -698,7 +783,7 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 #define OBJ_F(T_) (eval_f(simd, n, np, w, d, (T_)) + (mu > 0 ? anchor_fg(n, np, mu, A, (T_), NULL) : 0))
 	double f = OBJ_FG(P[cur], G);
 	if (s->minv)
-		apply_minv(n, np, s->minv, G, ZG);
+		apply_minv(simd, n, np, s->minv, G, ZG);
 	double best = f, C = f, Q = 1, gg, gmax2, unused;
 	int iters = 0, evals = 1, converged = 0, deadline_hit = 0;
 	grad_stats(n, np, G, G, ZG, ZG, &gmax2, &unused, &gg); /* gg = g^T z */
@@ -762,7 +847,7 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 		const double step = -t * lambda;
 		double hh, hmax2, gy;
 		if (s->minv)
-			apply_minv(n, np, s->minv, H, ZH);
+			apply_minv(simd, n, np, s->minv, H, ZH);
 		grad_stats(n, np, H, G, ZG, ZH, &hmax2, &gy, &hh);
 		const double sts = step * step * gg, sty = step * gy;
 		if (sty > 0 && isfinite(sts)) {

@@ -1,10 +1,9 @@
-if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/retarget.c)
-  add_executable(retarget-tool retarget.c outfile.c)
-  set_target_properties(retarget-tool PROPERTIES OUTPUT_NAME retarget)
-  target_link_libraries(retarget-tool PRIVATE retarget)
-  target_compile_definitions(retarget-tool PRIVATE RT_VERSION="${PROJECT_VERSION}")
-  install(TARGETS retarget-tool RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
-endif()
+# retarget: the offline BVH tool
+add_executable(retarget-tool retarget.c outfile.c)
+set_target_properties(retarget-tool PROPERTIES OUTPUT_NAME retarget)
+target_link_libraries(retarget-tool PRIVATE retarget)
+target_compile_definitions(retarget-tool PRIVATE RT_VERSION="${PROJECT_VERSION}")
+install(TARGETS retarget-tool RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 
 # libretarget-client: the installed shared library (only the rtc_* API is
 # exported; the wire code it is built from stays internal), its header and

@@ -2,12 +2,14 @@
 # (libretarget); the wire format is proto/ (rtwire). The daemon's modules
 # are a static library so the tests can link them one by one.
 pkg_check_modules(INIH REQUIRED IMPORTED_TARGET inih)
+# sd_notify, sd_watchdog_enabled, sd_listen_fds (a no-op without systemd)
+pkg_check_modules(LIBSYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 
 add_library(retargetd-modules STATIC
   rd_daemon.c rd_net.c rd_stream.c rd_sub.c rd_control.c
   rd_loop.c rd_config.c rd_profile.c rd_cookie.c rd_hist.c rd_log.c)
 target_include_directories(retargetd-modules PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(retargetd-modules PUBLIC retarget rtwire PkgConfig::INIH m)
+target_link_libraries(retargetd-modules PUBLIC retarget rtwire PkgConfig::INIH PkgConfig::LIBSYSTEMD m)
 target_compile_definitions(retargetd-modules PUBLIC RD_VERSION="${PROJECT_VERSION}")
 
 add_executable(retargetd retargetd.c)
@@ -17,8 +19,8 @@ install(TARGETS retargetd RUNTIME DESTINATION ${CMAKE_INSTALL_SBINDIR})
 add_executable(retargetctl retargetctl.c)
 target_compile_definitions(retargetctl PRIVATE RD_VERSION="${PROJECT_VERSION}")
 install(TARGETS retargetctl RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
-install(FILES ${PROJECT_SOURCE_DIR}/systemd/retargetd.conf.example
-  DESTINATION ${CMAKE_INSTALL_DOCDIR})
+# the systemd units, sysusers, udev, the default config and the man pages
+# are installed by the top-level CMakeLists.txt
 
 # The loopback latency benchmark (bench/latency.sh runs it): N actors
 # streaming at 120 Hz and one subscriber, in one process.

@@ -4,6 +4,7 @@
 #include <ini.h>
 #include <limits.h>
 #include <math.h>
+#include <sched.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -18,11 +19,44 @@ void rd_cli_init(rd_cli *c)
 	c->budget_ms = -1;
 	c->log_level = -1;
 	c->busy_poll_us = -1;
+	c->sched_fifo = -1;
 }
 
 static void copy(char *dst, size_t cap, const char *src)
 {
 	snprintf(dst, cap, "%s", src);
+}
+
+int rd_parse_cpus(const char *s, void *set_)
+{
+	cpu_set_t *set = set_;
+	CPU_ZERO(set);
+	if (!s || !*s)
+		return -1;
+	const char *p = s;
+	while (*p) {
+		char *e;
+		errno = 0;
+		long a = strtol(p, &e, 10);
+		if (e == p || errno || a < 0 || a >= CPU_SETSIZE)
+			return -1;
+		long b = a;
+		p = e;
+		if (*p == '-') {
+			p++;
+			b = strtol(p, &e, 10);
+			if (e == p || errno || b < a || b >= CPU_SETSIZE)
+				return -1;
+			p = e;
+		}
+		for (long c = a; c <= b; c++)
+			CPU_SET((int)c, set);
+		if (*p == ',' && p[1])
+			p++;
+		else if (*p)
+			return -1;
+	}
+	return 0;
 }
 
 void rd_config_defaults(rd_config *c)
@@ -189,6 +223,21 @@ static int daemon_key(parse_ctx *p, const char *k, const char *v)
 	} else if (!strcmp(k, "busy_poll_us")) {
 		if (parse_int(v, 0, 1000000, &c->busy_poll_us))
 			return fail(p, "[daemon] %s: '%s' is not an integer in 0..1000000", k, v);
+	} else if (!strcmp(k, "cpu_affinity")) {
+		cpu_set_t set;
+		if (strlen(v) >= sizeof c->cpu_affinity || (*v && rd_parse_cpus(v, &set)))
+			return fail(p, "[daemon] %s: '%s' is not a CPU list (e.g. 2 or 0,2-3)", k, v);
+		copy(c->cpu_affinity, sizeof c->cpu_affinity, v);
+	} else if (!strcmp(k, "sched_fifo")) {
+		if (parse_int(v, 0, 99, &c->sched_fifo))
+			return fail(p, "[daemon] %s: '%s' is not an integer in 0..99", k, v);
+	} else if (!strcmp(k, "mlockall")) {
+		if (!strcmp(v, "yes") || !strcmp(v, "true") || !strcmp(v, "1"))
+			c->mlockall = 1;
+		else if (!strcmp(v, "no") || !strcmp(v, "false") || !strcmp(v, "0"))
+			c->mlockall = 0;
+		else
+			return fail(p, "[daemon] %s: '%s' is not yes or no", k, v);
 	} else {
 		return fail(p, "[daemon]: unknown key '%s'%s", k, "");
 	}
@@ -339,6 +388,12 @@ int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err)
 		c->log_level = cli->log_level;
 	if (cli->busy_poll_us >= 0)
 		c->busy_poll_us = cli->busy_poll_us;
+	if (cli->cpu_affinity)
+		copy(c->cpu_affinity, sizeof c->cpu_affinity, cli->cpu_affinity);
+	if (cli->sched_fifo >= 0)
+		c->sched_fifo = cli->sched_fifo;
+	if (cli->mlockall)
+		c->mlockall = 1;
 	if (cli->target || cli->map || cli->nscales) {
 		/* --target/--map/--scale together are the default profile, as
 		 * they are the whole target for the retarget tool */

@@ -3,7 +3,9 @@
  *
  *   [daemon]          listen, control, max_subscribers, max_streams,
  *                     subscriber_timeout_ms, stream_timeout_ms, budget_ms,
- *                     log_level, source_rate, source_burst, busy_poll_us
+ *                     log_level, source_rate, source_burst, busy_poll_us,
+ *                     cpu_affinity, sched_fifo, mlockall (real-time knobs,
+ *                     applied at start only)
  *   [profile NAME]    target (BVH; absent: the sender's own skeleton), map,
  *                     scale (space-separated NAME=F list, applied in order)
  *   [stream NAME]     profile = NAME
@@ -56,6 +58,9 @@ typedef struct rd_config {
 	int source_rate;  /* datagrams per second a source may send... */
 	int source_burst; /* ...and in a burst, before it is dropped */
 	int busy_poll_us; /* spin this long after an event before sleeping */
+	char cpu_affinity[256]; /* CPU list "0,2-3"; "": not pinned */
+	int sched_fifo;		/* SCHED_FIFO priority 1..99; 0: SCHED_OTHER */
+	int mlockall;		/* 1: mlockall(MCL_CURRENT | MCL_FUTURE) */
 	int nprofiles;	  /* profiles[0] is always "default" */
 	rd_profile_def profiles[RD_MAX_PROFILES];
 	int nrules;
@@ -75,6 +80,9 @@ typedef struct rd_cli {
 	double budget_ms;
 	int log_level;
 	int busy_poll_us;
+	const char *cpu_affinity;
+	int sched_fifo; /* -1: not given */
+	int mlockall;	/* 0: not given, 1: --mlockall */
 } rd_cli;
 
 void rd_cli_init(rd_cli *c);
@@ -90,6 +98,9 @@ int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err);
 /* The profile a stream gets (never NULL: falls back to "default"). */
 const rd_profile_def *rd_config_profile_for(const rd_config *c, const char *stream);
 const rd_profile_def *rd_config_find_profile(const rd_config *c, const char *name);
+
+/* Parse a CPU list "0,2-3" into a cpu_set_t; -1 if malformed. */
+int rd_parse_cpus(const char *s, void *cpu_set);
 
 /* Parse "HOST:PORT" / "[V6]:PORT" / ":PORT" / "PORT" into host and port
  * strings for getaddrinfo (host "" means the default 127.0.0.1). */

@@ -1,12 +1,51 @@
-/* retargetd: start, housekeeping, reload and stop. */
+/* retargetd: start, housekeeping, reload and stop; the systemd notify
+ * protocol and watchdog; the real-time knobs.
+ *
+ * systemd (libsystemd's sd_notify; nothing is sent without NOTIFY_SOCKET,
+ * so the daemon runs the same outside systemd):
+ *   READY=1     once the UDP socket is bound (or taken from socket
+ *               activation), the control socket is open and devices are
+ *               enumerated (there are none yet), just before the loop runs
+ *   STATUS=     streams, subscribers, drops; every RD_STATUS_MS
+ *   RELOADING=1 / READY=1 around a SIGHUP reload
+ *   STOPPING=1  on SIGTERM / SIGINT
+ *   WATCHDOG=1  when WatchdogSec= is set: a timerfd at half the interval in
+ *               the one loop that also solves, so a solve that never ends
+ *               (or a loop that is stuck anywhere) stops the pings and
+ *               systemd restarts the daemon.
+ */
+#include <errno.h>
+#include <sched.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/epoll.h>
+#include <sys/mman.h>
+#include <sys/timerfd.h>
+#include <time.h>
 #include <unistd.h>
 
+#include <systemd/sd-daemon.h>
+
 #include "rd_daemon.h"
+
+#define RD_STATUS_MS 2000 /* STATUS= period */
+
+static void notify_status(rd_daemon *d, const char *extra)
+{
+	if (!d->notify)
+		return;
+	uint64_t drops = 0;
+	for (int i = 0; i < RD_BAD_COUNT_; i++)
+		drops += d->bad[i];
+	for (int i = 0; i < d->max_streams; i++)
+		if (d->streams && d->streams[i])
+			for (int r = 0; r < RD_DROP_COUNT_; r++)
+				drops += d->streams[i]->drops[r];
+	sd_notifyf(0, "%sSTATUS=%d streams, %d subscribers, %llu dropped; UDP %s", extra ? extra : "",
+		   d->nstreams, d->nsubs, (unsigned long long)drops, d->listen_name);
+}
 
 static void on_signal(void *ctx, int signo)
 {
@@ -16,6 +55,8 @@ static void on_signal(void *ctx, int signo)
 		return;
 	}
 	rd_log(RD_LOG_NOTICE, "%s: stopping", signo == SIGTERM ? "SIGTERM" : "SIGINT");
+	if (d->notify)
+		sd_notify(0, "STOPPING=1\nSTATUS=stopping");
 	d->stopping = 1;
 	rd_loop_stop(&d->loop);
 }
@@ -33,6 +74,58 @@ static void on_tick(void *ctx, int fd, uint32_t events)
 	rd_subs_tick(d, now);
 	rd_control_tick(d, now);
 	rd_cookie_tick(&d->jar, now / 1000000000);
+	if (d->notify && now - d->status_ns >= (int64_t)RD_STATUS_MS * 1000000) {
+		d->status_ns = now;
+		notify_status(d, NULL);
+	}
+}
+
+/* The watchdog timer runs in the loop that solves: if it fires, the loop is
+ * alive. */
+static void on_watchdog(void *ctx, int fd, uint32_t events)
+{
+	rd_daemon *d = ctx;
+	(void)events;
+	uint64_t n;
+	if (read(fd, &n, sizeof n) < 0) {
+		/* EAGAIN: spurious wakeup; a ping costs nothing */
+	}
+	sd_notify(0, "WATCHDOG=1");
+	d->wd_pings++;
+}
+
+static int watchdog_open(rd_daemon *d, rt_err *err)
+{
+	uint64_t usec = 0;
+	int r = sd_watchdog_enabled(0, &usec);
+	if (r < 0)
+		rd_log(RD_LOG_WARNING, "watchdog: %s; running without", strerror(-r));
+	if (r <= 0 || usec == 0)
+		return 0;
+	d->wd_usec = usec;
+	uint64_t half = usec / 2;
+	int fd = timerfd_create(CLOCK_MONOTONIC, TFD_NONBLOCK | TFD_CLOEXEC);
+	if (fd < 0)
+		return rt_err_set(err, RT_ERR_IO, "watchdog timerfd: %s", strerror(errno));
+	struct itimerspec it;
+	it.it_interval.tv_sec = (time_t)(half / 1000000);
+	it.it_interval.tv_nsec = (long)(half % 1000000) * 1000;
+	if (!it.it_interval.tv_sec && !it.it_interval.tv_nsec)
+		it.it_interval.tv_nsec = 1000;
+	it.it_value = it.it_interval;
+	if (timerfd_settime(fd, 0, &it, NULL)) {
+		close(fd);
+		return rt_err_set(err, RT_ERR_IO, "watchdog timerfd: %s", strerror(errno));
+	}
+	int rc = rd_loop_add(&d->loop, fd, EPOLLIN, on_watchdog, d, err);
+	if (rc) {
+		close(fd);
+		return rc;
+	}
+	d->wd_fd = fd;
+	rd_log(RD_LOG_INFO, "watchdog: %.3f s, pinging every %.3f s", (double)usec / 1e6,
+	       (double)half / 1e6);
+	return 0;
 }
 
 static void on_idle(void *ctx) { rd_streams_solve_pending(ctx); }
@@ -49,7 +142,8 @@ static void ratelimits(rd_daemon *d)
 int rd_daemon_init(rd_daemon *d, const rd_cli *cli, rt_err *err)
 {
 	memset(d, 0, sizeof *d);
-	d->udp_fd = d->ctl_fd = d->tick_fd = -1;
+	d->udp_fd = d->ctl_fd = d->tick_fd = d->wd_fd = -1;
+	d->notify = getenv("NOTIFY_SOCKET") != NULL;
 	for (int i = 0; i < RD_CTL_MAX; i++)
 		d->ctl[i].fd = -1;
 	d->cli = *cli;
@@ -83,6 +177,10 @@ int rd_daemon_init(rd_daemon *d, const rd_cli *cli, rt_err *err)
 	if (t < 0)
 		return t;
 	d->tick_fd = t;
+	if ((rc = watchdog_open(d, err)))
+		return rc;
+	/* devices would be enumerated here (none yet): READY=1 follows in
+	 * rd_daemon_run, once everything above is in place */
 	return 0;
 }
 
@@ -106,6 +204,10 @@ int rd_daemon_run(rd_daemon *d)
 	       "retargetd %s listening on %s (UDP), control %s; default profile: %s%s%s; %d stream rules",
 	       RD_VERSION, d->listen_name, d->cfg.control, prof, p->nscales ? " (scaled)" : "", others,
 	       d->cfg.nrules);
+	if (d->notify) {
+		d->status_ns = rt_now_ns();
+		notify_status(d, "READY=1\n");
+	}
 	int rc = rd_loop_run(&d->loop, on_idle, d);
 	if (rc)
 		rd_log(RD_LOG_ERR, "event loop failed");
@@ -119,7 +221,9 @@ void rd_daemon_free(rd_daemon *d)
 		close(d->udp_fd);
 	if (d->tick_fd >= 0)
 		close(d->tick_fd);
-	d->udp_fd = d->tick_fd = -1;
+	if (d->wd_fd >= 0)
+		close(d->wd_fd);
+	d->udp_fd = d->tick_fd = d->wd_fd = -1;
 	rd_loop_free(&d->loop);
 	if (d->streams)
 		rd_streams_free(d);
@@ -130,7 +234,23 @@ void rd_daemon_free(rd_daemon *d)
 	rd_profiles_free(&d->profiles);
 }
 
+static void reload(rd_daemon *d);
+
 void rd_daemon_reload(rd_daemon *d)
+{
+	if (d->notify) {
+		struct timespec ts;
+		clock_gettime(CLOCK_MONOTONIC, &ts);
+		sd_notifyf(0, "RELOADING=1\nMONOTONIC_USEC=%llu\nSTATUS=reloading",
+			   (unsigned long long)ts.tv_sec * 1000000ull +
+				   (unsigned long long)ts.tv_nsec / 1000ull);
+	}
+	reload(d);
+	if (d->notify)
+		notify_status(d, "READY=1\n");
+}
+
+static void reload(rd_daemon *d)
 {
 	rt_err err;
 	rd_config *nc = malloc(sizeof *nc);
@@ -154,6 +274,13 @@ void rd_daemon_reload(rd_daemon *d)
 	snprintf(nc->listen, sizeof nc->listen, "%s", d->cfg.listen);
 	snprintf(nc->control, sizeof nc->control, "%s", d->cfg.control);
 	nc->max_streams = d->cfg.max_streams;
+	if (strcmp(nc->cpu_affinity, d->cfg.cpu_affinity) || nc->sched_fifo != d->cfg.sched_fifo ||
+	    nc->mlockall != d->cfg.mlockall)
+		rd_log(RD_LOG_WARNING, "SIGHUP: cpu_affinity, sched_fifo and mlockall take effect at "
+				       "the next start");
+	snprintf(nc->cpu_affinity, sizeof nc->cpu_affinity, "%s", d->cfg.cpu_affinity);
+	nc->sched_fifo = d->cfg.sched_fifo;
+	nc->mlockall = d->cfg.mlockall;
 	d->cfg = *nc;
 	free(nc);
 	rd_profiles_free(&d->profiles);
@@ -164,4 +291,53 @@ void rd_daemon_reload(rd_daemon *d)
 	d->reloads++;
 	rd_log(RD_LOG_NOTICE, "SIGHUP: configuration reloaded (%d profiles)", d->profiles.n);
 	rd_streams_reprofile(d);
+}
+
+/* ------------------------------------------------------ real-time knobs */
+
+int rd_daemon_realtime(rd_daemon *d)
+{
+	struct {
+		const char *cpus;
+		int fifo, mlock;
+	} rt0 = {d->cfg.cpu_affinity[0] ? d->cfg.cpu_affinity : NULL, d->cfg.sched_fifo,
+		 d->cfg.mlockall},
+	  *rt = &rt0;
+	int failed = 0;
+	if (rt->cpus) {
+		cpu_set_t set;
+		errno = 0;
+		if (rd_parse_cpus(rt->cpus, &set) || sched_setaffinity(0, sizeof set, &set)) {
+			rd_log(RD_LOG_WARNING, "cpu affinity %s: could not pin the daemon: %s; running "
+					       "on any CPU",
+			       rt->cpus, errno ? strerror(errno) : "bad CPU list");
+			failed++;
+		} else {
+			rd_log(RD_LOG_INFO, "pinned to CPUs %s", rt->cpus);
+		}
+	}
+	if (rt->fifo > 0) {
+		struct sched_param sp = {.sched_priority = rt->fifo};
+		if (sched_setscheduler(0, SCHED_FIFO, &sp)) {
+			rd_log(RD_LOG_WARNING,
+			       "SCHED_FIFO %d: could not get it: %s (needs CAP_SYS_NICE or "
+			       "LimitRTPRIO=, and RestrictRealtime=no under systemd); running SCHED_OTHER",
+			       rt->fifo, strerror(errno));
+			failed++;
+		} else {
+			rd_log(RD_LOG_INFO, "SCHED_FIFO priority %d", rt->fifo);
+		}
+	}
+	if (rt->mlock) {
+		if (mlockall(MCL_CURRENT | MCL_FUTURE)) {
+			rd_log(RD_LOG_WARNING,
+			       "mlockall: could not lock memory: %s (needs CAP_IPC_LOCK or a large "
+			       "enough LimitMEMLOCK=); running unlocked",
+			       strerror(errno));
+			failed++;
+		} else {
+			rd_log(RD_LOG_INFO, "memory locked (mlockall)");
+		}
+	}
+	return failed;
 }

@@ -195,6 +195,14 @@ typedef struct rd_daemon {
 	int stopping;
 	rd_cookie_jar jar;
 
+	/* systemd (libsystemd; all of it is a no-op without NOTIFY_SOCKET) */
+	int activated;		 /* the UDP socket came from sd_listen_fds */
+	int notify;		 /* NOTIFY_SOCKET was set at start */
+	int wd_fd;		 /* watchdog timerfd, -1: no watchdog */
+	uint64_t wd_usec;	 /* WatchdogSec as sd_watchdog_enabled gave it */
+	uint64_t wd_pings;
+	int64_t status_ns;	 /* last STATUS= */
+
 	int max_streams; /* fixed at start: sized arrays depend on it */
 	rd_stream **streams;
 	int nstreams;
@@ -246,6 +254,10 @@ int rd_daemon_run(rd_daemon *d);
 void rd_daemon_free(rd_daemon *d);
 /* Re-read the config file and apply it (SIGHUP). */
 void rd_daemon_reload(rd_daemon *d);
+/* Apply the real-time knobs of the configuration (cpu_affinity,
+ * sched_fifo, mlockall; all off by default); returns the number that could
+ * not be had, each logged: the daemon runs on without them. */
+int rd_daemon_realtime(rd_daemon *d);
 
 /* ------------------------------------------------------------- rd_net.c */
 int rd_net_open(rd_daemon *d, rt_err *err);

@@ -17,11 +17,14 @@
  */
 #include <arpa/inet.h>
 #include <errno.h>
+#include <fcntl.h>
 #include <netdb.h>
 #include <stdio.h>
 #include <string.h>
 #include <time.h>
 #include <unistd.h>
+
+#include <systemd/sd-daemon.h>
 
 #include "rd_daemon.h"
 
@@ -73,8 +76,73 @@ int rd_addr_eq(const struct sockaddr_storage *a, socklen_t al, const struct sock
 	return !memcmp(ka, kb, sizeof ka);
 }
 
+static void tune(int fd)
+{
+	int one = 1, rb = RCVBUF_BYTES, sb = SNDBUF_BYTES;
+	setsockopt(fd, SOL_SOCKET, SO_TIMESTAMPNS, &one, sizeof one);
+	/* as root, past net.core.rmem_max; otherwise as large as allowed */
+	if (setsockopt(fd, SOL_SOCKET, SO_RCVBUFFORCE, &rb, sizeof rb))
+		setsockopt(fd, SOL_SOCKET, SO_RCVBUF, &rb, sizeof rb);
+	if (setsockopt(fd, SOL_SOCKET, SO_SNDBUFFORCE, &sb, sizeof sb))
+		setsockopt(fd, SOL_SOCKET, SO_SNDBUF, &sb, sizeof sb);
+}
+
+static void batch_init(rd_daemon *d)
+{
+	for (int i = 0; i < RD_BATCH; i++) {
+		d->riov[i].iov_base = d->rbuf[i];
+		d->riov[i].iov_len = RD_RECV_BUF;
+	}
+}
+
+/* Socket activation (retargetd.socket, systemd-socket-activate): take the
+ * first datagram socket systemd handed over (SD_LISTEN_FDS_START...),
+ * close the others. Returns 1 if one was taken, 0 if none was handed,
+ * negative on error. */
+static int take_activated(rd_daemon *d, rt_err *err)
+{
+	int n = sd_listen_fds(1);
+	if (n < 0)
+		return rt_err_set(err, RT_ERR_IO, "sd_listen_fds: %s", strerror(-n));
+	int fd = -1;
+	for (int i = 0; i < n; i++) {
+		int f = SD_LISTEN_FDS_START + i;
+		if (fd < 0 && sd_is_socket(f, AF_UNSPEC, SOCK_DGRAM, -1) > 0) {
+			fd = f;
+			continue;
+		}
+		rd_log(RD_LOG_WARNING, "socket activation: ignoring descriptor %d (not a datagram "
+				       "socket, or not the first)", f);
+		close(f);
+	}
+	if (n > 0 && fd < 0)
+		return rt_err_set(err, RT_ERR_IO,
+				  "socket activation: %d descriptors handed, none a datagram socket", n);
+	if (fd < 0)
+		return 0;
+	int fl = fcntl(fd, F_GETFL);
+	if (fl < 0 || fcntl(fd, F_SETFL, fl | O_NONBLOCK) || fcntl(fd, F_SETFD, FD_CLOEXEC))
+		return rt_err_set(err, RT_ERR_IO, "socket activation: fcntl: %s", strerror(errno));
+	tune(fd);
+	struct sockaddr_storage ss;
+	socklen_t sl = sizeof ss;
+	getsockname(fd, (struct sockaddr *)&ss, &sl);
+	rd_addr_str(&ss, sl, d->listen_name, sizeof d->listen_name);
+	d->udp_fd = fd;
+	d->activated = 1;
+	rd_log(RD_LOG_INFO, "socket activation: UDP %s from systemd (listen setting not used)",
+	       d->listen_name);
+	batch_init(d);
+	return 1;
+}
+
 int rd_net_open(rd_daemon *d, rt_err *err)
 {
+	int act = take_activated(d, err);
+	if (act < 0)
+		return act;
+	if (act)
+		return 0;
 	char host[256], port[16];
 	if (rd_split_hostport(d->cfg.listen, host, sizeof host, port, sizeof port, err))
 		return RT_ERR_PARSE;
@@ -91,13 +159,7 @@ int rd_net_open(rd_daemon *d, rt_err *err)
 		freeaddrinfo(res);
 		return rt_err_set(err, RT_ERR_IO, "socket: %s", strerror(errno));
 	}
-	int one = 1, rb = RCVBUF_BYTES, sb = SNDBUF_BYTES;
-	setsockopt(fd, SOL_SOCKET, SO_TIMESTAMPNS, &one, sizeof one);
-	/* as root, past net.core.rmem_max; otherwise as large as allowed */
-	if (setsockopt(fd, SOL_SOCKET, SO_RCVBUFFORCE, &rb, sizeof rb))
-		setsockopt(fd, SOL_SOCKET, SO_RCVBUF, &rb, sizeof rb);
-	if (setsockopt(fd, SOL_SOCKET, SO_SNDBUFFORCE, &sb, sizeof sb))
-		setsockopt(fd, SOL_SOCKET, SO_SNDBUF, &sb, sizeof sb);
+	tune(fd);
 	if (bind(fd, res->ai_addr, res->ai_addrlen)) {
 		int e = errno;
 		close(fd);
@@ -110,11 +172,7 @@ int rd_net_open(rd_daemon *d, rt_err *err)
 	getsockname(fd, (struct sockaddr *)&ss, &sl);
 	rd_addr_str(&ss, sl, d->listen_name, sizeof d->listen_name);
 	d->udp_fd = fd;
-
-	for (int i = 0; i < RD_BATCH; i++) {
-		d->riov[i].iov_base = d->rbuf[i];
-		d->riov[i].iov_len = RD_RECV_BUF;
-	}
+	batch_init(d);
 	return 0;
 }
 

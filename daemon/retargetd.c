@@ -3,13 +3,15 @@
  *   retargetd [--config FILE] [--listen HOST:PORT] [--control PATH]
  *             [--target TGT.bvh [--map MAP]] [--scale NAME=F]...
  *             [--budget-ms X] [--max-subscribers N] [--log-level L]
- *             [--busy-poll-us N]
+ *             [--busy-poll-us N] [--cpu-affinity LIST] [--sched-fifo PRIO]
+ *             [--mlockall]
  *
  * Exit status: 0 after SIGTERM / SIGINT, 2 bad configuration or options,
  * 1 other failure (a socket that cannot be bound, ...).
  */
 #include <errno.h>
 #include <getopt.h>
+#include <sched.h>
 #include <limits.h>
 #include <math.h>
 #include <stdio.h>
@@ -46,6 +48,16 @@ static const char usage_text[] =
 	"      --log-level L      error, warning, notice, info (default), debug\n"
 	"      --busy-poll-us N   after each event, poll for N microseconds before\n"
 	"                         sleeping: a CPU for lower latency (default 0)\n"
+	"Real-time (all off by default, also [daemon] cpu_affinity, sched_fifo and\n"
+	"mlockall; what cannot be had is logged, and the daemon runs on without it):\n"
+	"      --cpu-affinity LIST  pin the daemon to these CPUs (e.g. 2 or 0,2-3)\n"
+	"      --sched-fifo PRIO  run SCHED_FIFO at priority PRIO (1..99); needs\n"
+	"                         CAP_SYS_NICE or an RLIMIT_RTPRIO of at least PRIO\n"
+	"      --mlockall         lock all memory (mlockall); needs CAP_IPC_LOCK or\n"
+	"                         a large enough RLIMIT_MEMLOCK\n"
+	"systemd: Type=notify (READY=1, STATUS=, RELOADING=1, STOPPING=1), the\n"
+	"watchdog (WatchdogSec=) and socket activation (a UDP socket handed by\n"
+	"retargetd.socket replaces --listen) when run by systemd.\n"
 	"  -h, --help             this help\n"
 	"  -V, --version          print the version\n"
 	"\n"
@@ -63,7 +75,7 @@ static int bad(const char *fmt, const char *a)
 
 static int parse_args(int argc, char **argv, rd_cli *c)
 {
-	enum { O_CONTROL = 256, O_BUDGET, O_MAXSUB, O_LOGLEVEL, O_BUSY };
+	enum { O_CONTROL = 256, O_BUDGET, O_MAXSUB, O_LOGLEVEL, O_BUSY, O_CPUS, O_FIFO, O_MLOCK };
 	static const struct option lo[] = {
 		{"config", required_argument, 0, 'c'},
 		{"listen", required_argument, 0, 'l'},
@@ -75,6 +87,9 @@ static int parse_args(int argc, char **argv, rd_cli *c)
 		{"max-subscribers", required_argument, 0, O_MAXSUB},
 		{"log-level", required_argument, 0, O_LOGLEVEL},
 		{"busy-poll-us", required_argument, 0, O_BUSY},
+		{"cpu-affinity", required_argument, 0, O_CPUS},
+		{"sched-fifo", required_argument, 0, O_FIFO},
+		{"mlockall", no_argument, 0, O_MLOCK},
 		{"help", no_argument, 0, 'h'},
 		{"version", no_argument, 0, 'V'},
 		{0, 0, 0, 0},
@@ -121,6 +136,24 @@ static int parse_args(int argc, char **argv, rd_cli *c)
 			c->busy_poll_us = (int)v;
 			break;
 		}
+		case O_CPUS: {
+			cpu_set_t set;
+			if (rd_parse_cpus(optarg, &set))
+				return bad("--cpu-affinity: '%s' is not a CPU list (e.g. 2 or 0,2-3)",
+					   optarg);
+			c->cpu_affinity = optarg;
+			break;
+		}
+		case O_FIFO: {
+			char *e;
+			errno = 0;
+			long v = strtol(optarg, &e, 10);
+			if (!*optarg || *e || errno || v < 1 || v > 99)
+				return bad("--sched-fifo: '%s' is not an integer in 1..99", optarg);
+			c->sched_fifo = (int)v;
+			break;
+		}
+		case O_MLOCK: c->mlockall = 1; break;
 		case O_LOGLEVEL:
 			c->log_level = rd_log_parse_level(optarg);
 			if (c->log_level < 0)
@@ -159,6 +192,7 @@ int main(int argc, char **argv)
 			       ? EXIT_BADINPUT
 			       : 1;
 	}
+	rd_daemon_realtime(&d);
 	rc = rd_daemon_run(&d);
 	rd_daemon_free(&d);
 	rd_log(RD_LOG_INFO, "stopped");

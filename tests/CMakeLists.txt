@@ -21,3 +21,4 @@ add_subdirectory(unit)
 add_test(NAME retarget_cli
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli/test_retarget_cli.sh $<TARGET_FILE:retarget-tool> ${RT_TEST_DATA})
 add_subdirectory(integration)
+add_subdirectory(system)

@@ -76,7 +76,11 @@ for p in seq:
     assert len(p["rotations"]) == 31 and len(p["positions"]) == 31
     assert set(p["solver"]) == {"iterations", "stress", "solve_us", "deadline_hit",
                                 "flips_repaired", "converged"}
-    assert p["capture_ns"] <= p["receive_ns"] <= p["publish_ns"] <= p["local_ns"]
+    # receive_ns is the kernel's receive timestamp (CLOCK_REALTIME) moved to
+    # CLOCK_MONOTONIC with an offset read at run time; a slewing wall clock
+    # can move it by microseconds: allow 2 ms against the sender's clock
+    assert p["capture_ns"] <= p["receive_ns"] + 2_000_000, "capture after receive"
+    assert p["receive_ns"] <= p["publish_ns"] <= p["local_ns"], "clock order"
 PY
 grep -q "stopped: $n poses from 1 stream" "$tmp/sub.err" || fail "summary: $(cat "$tmp/sub.err")"
 

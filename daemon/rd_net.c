@@ -367,9 +367,12 @@ static int receive_batch(rd_daemon *d, int fd)
 	int n = recvmmsg(fd, d->rmsg, RD_BATCH, MSG_DONTWAIT, NULL);
 	if (n <= 0)
 		return 0; /* EAGAIN, or an ICMP error of an earlier send */
-	int64_t mono = rt_now_ns();
+	/* the wall clock first, then the monotonic one: a preemption between
+	 * the two reads can only make a receive time later, never earlier than
+	 * the datagram's arrival */
 	struct timespec rt;
 	clock_gettime(CLOCK_REALTIME, &rt);
+	int64_t mono = rt_now_ns();
 	int64_t real = (int64_t)rt.tv_sec * 1000000000 + rt.tv_nsec;
 	d->batches++;
 	rd_hist_add(&d->batch_hist, n);

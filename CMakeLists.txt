@@ -101,7 +101,8 @@ set(CPACK_DEBIAN_PACKAGE_SECTION net)
 set(CPACK_DEBIAN_PACKAGE_PRIORITY optional)
 set(CPACK_DEBIAN_PACKAGE_DEPENDS
   "libc6 (>= 2.34), libprotobuf-c1 (>= 1.0.1), libinih1 (>= 53), libsystemd0 (>= 246)")
-set(CPACK_DEBIAN_PACKAGE_RECOMMENDS "systemd, udev")
+# procps: /bin/kill for the unit's ExecReload (minbase Debian lacks it)
+set(CPACK_DEBIAN_PACKAGE_RECOMMENDS "systemd, udev, procps")
 set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA
   "${PROJECT_SOURCE_DIR}/systemd/debian/postinst;${PROJECT_SOURCE_DIR}/systemd/debian/prerm;${PROJECT_SOURCE_DIR}/systemd/debian/postrm;${PROJECT_SOURCE_DIR}/systemd/debian/conffiles;${PROJECT_SOURCE_DIR}/systemd/debian/triggers")
 set(CPACK_DEBIAN_PACKAGE_CONTROL_STRICT_PERMISSION ON)

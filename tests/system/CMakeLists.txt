@@ -31,3 +31,12 @@ set_tests_properties(system_deb PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77)
 add_test(NAME system_install
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_install.sh ${CMAKE_BINARY_DIR})
 set_tests_properties(system_install PROPERTIES TIMEOUT 120)
+
+# apt install / purge of the package in a fresh debootstrap'ed Debian 12.
+# Release builds only: a sanitizer build's binaries need libasan, which a
+# fresh Debian does not have (and the package is the release one).
+if(NOT RT_SANITIZE)
+  add_test(NAME system_deb_apt
+    COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_deb_apt.sh ${CMAKE_BINARY_DIR} ${CMAKE_INSTALL_PREFIX})
+  set_tests_properties(system_deb_apt PROPERTIES TIMEOUT 900 SKIP_RETURN_CODE 77)
+endif()

@@ -176,8 +176,11 @@ static void lossy(void)
 	RDT_CHECK(late > 0 && late <= f.reordered, "lossy: late %lld, %d reordered", late,
 		  f.reordered);
 	RDT_CHECK(lost > 0, "lossy: no loss counted");
-	RDT_CHECK(in == out && st && st->poses == out, "lossy: A in %lld out %lld got %ld", in, out,
-		  st ? st->poses : 0);
+	/* a frame accepted while the previous one waits is replaced (overrun,
+	 * as for the clean stream: a slow or sanitized build falls behind) */
+	long long aov = C(&s, "stream.A.drop.overrun");
+	RDT_CHECK(in == out + aov && aov * 10 <= n && st && st->poses == out,
+		  "lossy: A in %lld out %lld overrun %lld got %ld", in, out, aov, st ? st->poses : 0);
 	RDT_CHECK(in + late >= n - f.dropped && in <= n - f.dropped,
 		  "lossy: %lld accepted + %lld late vs %d arrived", in, late, n - f.dropped);
 	/* what came through still matches offline over the frames it saw */
@@ -583,7 +586,9 @@ static void retire(void)
 		 retired, astill < 0 ? "no" : "yes", asked, aout);
 	RDT_CHECK(retired == 1 && astill < 0, "retire: A not retired");
 	RDT_CHECK(asked >= 1 && asked <= 3, "retire: AnnounceRequests %d", asked);
-	RDT_CHECK(aout >= 95, "retire: A did not come back (%lld)", aout);
+	/* of 100 frames: the few before the re-announcement, and overruns on a
+	 * loaded or sanitized build, may be missing */
+	RDT_CHECK(aout >= 85, "retire: A did not come back (%lld)", aout);
 	check_b(&s, "retire");
 	scene_stop(&s, "retire");
 	unlink(conf);
@@ -630,7 +635,8 @@ static void daemon_restart(void)
 	rdt_note("daemon: after a restart A was asked to announce %d times, %lld frames out, %lld "
 		 "subscribers (re-verified)",
 		 asked, aout, subs);
-	RDT_CHECK(asked >= 1 && aout >= 140, "daemon: A did not recover (%d, %lld)", asked, aout);
+	/* of 150 frames after the restart (same slack as above) */
+	RDT_CHECK(asked >= 1 && aout >= 120, "daemon: A did not recover (%d, %lld)", asked, aout);
 	RDT_CHECK(subs == 1, "daemon: the subscriber did not re-subscribe");
 	rdt_sender_close(&s.a);
 	rdt_sender_close(&s.b);

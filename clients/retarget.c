@@ -3,7 +3,8 @@
  *   retarget SRC.bvh -o OUT.bvh [--target TGT.bvh [--map MAP]]
  *            [--scale NAME=F]... [--method edm|rotations] [--iters N]
  *            [--first-iters N] [--budget-ms X] [--stats STATS.jsonl]
- *            [--report]
+ *            [--distances SPEC [--units U] [--noise-mm S] [--dropout P]
+ *             [--anchors SPEC] [--seed N]] [--report]
  *
  * Exit status: 0 success, 2 bad input (nothing written), 1 other failure.
  */
@@ -21,6 +22,7 @@
 #include "rt_math.h"
 #include "rt_metrics.h"
 #include "rt_retarget.h"
+#include "rt_suit.h"
 
 
 #define EXIT_BADINPUT 2
@@ -47,12 +49,29 @@ static const char usage_text[] =
 	"      --paper            the paper's exact solver: plain spectral gradient\n"
 	"                         from the previous solution, eq. 6 weights only (no\n"
 	"                         preconditioner, contact weights or temporal term)\n"
+	"Sensor suit (simulated from SRC.bvh's motion, solved from distances):\n"
+	"      --distances SPEC   retarget from the distances a suit would measure:\n"
+	"                         'default' (17 nodes: pelvis, chest, head, shoulders,\n"
+	"                         elbows, wrists, hips, knees, ankles, toes; every\n"
+	"                         pair), 'A,B,...' (these joints, every pair) or\n"
+	"                         '@FILE' (node names or 'A B' pairs, one a line)\n"
+	"      --units U          SRC.bvh's units: m, cm, mm, in or cmu (CMU's\n"
+	"                         0.056444 m); needed by --noise-mm and --anchors\n"
+	"      --noise-mm S       Gaussian noise on every distance (default 0)\n"
+	"      --dropout P        probability a measurement is missing (default 0)\n"
+	"      --anchors SPEC     room anchors: 'default' (4, corners of a 6 m room,\n"
+	"                         0.5 / 2.5 m high) or 'x,y,z;...' in metres, Y up\n"
+	"      --seed N           the simulator's seed (default 1)\n"
+	"      --hold-ms X        a missing pair keeps its last value this long\n"
+	"                         (default 100)\n"
 	"Output:\n"
 	"  -o, --output OUT.bvh   the retargeted motion (required)\n"
 	"      --stats FILE       one JSON object per frame (solver figures and the\n"
 	"                         solved joint positions, target joint order)\n"
 	"      --report           print timing and quality, side by side with the\n"
-	"                         rotation-transfer baseline\n"
+	"                         rotation-transfer baseline; with --distances also\n"
+	"                         the joint error against the pose retargeted from\n"
+	"                         the true positions\n"
 	"  -q, --quiet            no progress bar\n"
 	"  -h, --help             this help\n"
 	"  -V, --version          print the version\n"
@@ -66,6 +85,9 @@ typedef struct opts {
 	int nscales;
 	int report, quiet;
 	rt_retarget_opts ro;
+	const char *distances, *anchors;
+	double m_per_unit, noise_mm, dropout;
+	unsigned long long seed;
 } opts;
 
 static int bad(const char *fmt, const char *a)
@@ -89,7 +111,8 @@ static int parse_int(const char *s, int *v)
 
 static int parse_args(int argc, char **argv, opts *o)
 {
-	enum { O_METHOD = 256, O_ITERS, O_FIRST, O_BUDGET, O_STATS, O_REPORT, O_PAPER };
+	enum { O_METHOD = 256, O_ITERS, O_FIRST, O_BUDGET, O_STATS, O_REPORT, O_PAPER,
+	       O_DIST, O_UNITS, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED, O_HOLD };
 	static const struct option lo[] = {
 		{"output", required_argument, 0, 'o'},
 		{"target", required_argument, 0, 't'},
@@ -102,6 +125,13 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"stats", required_argument, 0, O_STATS},
 		{"report", no_argument, 0, O_REPORT},
 		{"paper", no_argument, 0, O_PAPER},
+		{"distances", required_argument, 0, O_DIST},
+		{"units", required_argument, 0, O_UNITS},
+		{"noise-mm", required_argument, 0, O_NOISE},
+		{"dropout", required_argument, 0, O_DROPOUT},
+		{"anchors", required_argument, 0, O_ANCHORS},
+		{"seed", required_argument, 0, O_SEED},
+		{"hold-ms", required_argument, 0, O_HOLD},
 		{"quiet", no_argument, 0, 'q'},
 		{"help", no_argument, 0, 'h'},
 		{"version", no_argument, 0, 'V'},
@@ -109,6 +139,7 @@ static int parse_args(int argc, char **argv, opts *o)
 	};
 	memset(o, 0, sizeof *o);
 	rt_retarget_opts_default(&o->ro);
+	o->seed = 1;
 	int c;
 	opterr = 0;
 	while ((c = getopt_long(argc, argv, ":o:t:m:s:qhV", lo, NULL)) != -1) {
@@ -147,6 +178,49 @@ static int parse_args(int argc, char **argv, opts *o)
 			break;
 		}
 		case O_STATS: o->stats = optarg; break;
+		case O_DIST: o->distances = optarg; break;
+		case O_ANCHORS: o->anchors = optarg; break;
+		case O_UNITS: {
+			static const struct {
+				const char *name;
+				double m;
+			} u[] = {{"m", 1}, {"cm", 0.01}, {"mm", 0.001}, {"in", 0.0254}, {"cmu", 0.056444}};
+			o->m_per_unit = 0;
+			for (size_t i = 0; i < sizeof u / sizeof u[0]; i++)
+				if (!strcmp(optarg, u[i].name))
+					o->m_per_unit = u[i].m;
+			if (!o->m_per_unit)
+				return bad("--units: '%s' is not m, cm, mm, in or cmu", optarg);
+			break;
+		}
+		case O_NOISE:
+		case O_DROPOUT:
+		case O_HOLD: {
+			char *e;
+			errno = 0;
+			double v = strtod(optarg, &e);
+			if (!*optarg || *e || errno || !isfinite(v) || v < 0 || (c == O_DROPOUT && v > 1))
+				return bad(c == O_NOISE	    ? "--noise-mm: '%s' is not a non-negative number"
+					   : c == O_HOLD    ? "--hold-ms: '%s' is not a non-negative number"
+							    : "--dropout: '%s' is not a probability (0 to 1)",
+					   optarg);
+			if (c == O_NOISE)
+				o->noise_mm = v;
+			else if (c == O_HOLD)
+				o->ro.hold_ms = v;
+			else
+				o->dropout = v;
+			break;
+		}
+		case O_SEED: {
+			char *e;
+			errno = 0;
+			unsigned long long v = strtoull(optarg, &e, 10);
+			if (!*optarg || *e || errno || optarg[0] == '-')
+				return bad("--seed: '%s' is not a non-negative integer", optarg);
+			o->seed = v;
+			break;
+		}
 		case O_REPORT: o->report = 1; break;
 		case O_PAPER: rt_retarget_opts_paper(&o->ro); break;
 		case 'q': o->quiet = 1; break;
@@ -165,6 +239,12 @@ static int parse_args(int argc, char **argv, opts *o)
 		return bad("%sno output given (-o OUT.bvh)", "");
 	if (o->map && !o->target)
 		return bad("%s--map needs --target", "");
+	if (!o->distances && (o->anchors || o->noise_mm > 0 || o->dropout > 0))
+		return bad("%s--anchors, --noise-mm and --dropout need --distances", "");
+	if (o->distances && (o->anchors || o->noise_mm > 0) && !o->m_per_unit)
+		return bad("%s--noise-mm and --anchors need --units (the source's units)", "");
+	if (o->distances && o->ro.method != RT_METHOD_EDM)
+		return bad("%s--distances needs --method edm", "");
 	return 0;
 }
 
@@ -311,6 +391,17 @@ int main(int argc, char **argv)
 		free(pts);
 	}
 
+	static rt_suit suit;
+	if (o.distances) {
+		if (rt_suit_layout(&suit, &src.skel, o.distances, &err) ||
+		    (o.anchors && rt_suit_anchors(&suit, o.anchors, 1 / o.m_per_unit, &err)))
+			goto bad_input;
+	}
+	const double sigma = o.distances && o.noise_mm > 0 ? o.noise_mm * 1e-3 / o.m_per_unit : 0;
+	rt_suit_rng rng;
+	rt_suit_rng_seed(&rng, o.seed);
+	rt_dist_meas *meas = o.distances ? calloc(RT_SUIT_MAX_MEAS, sizeof *meas) : NULL;
+
 	const int nf = src.nframes, nsc = src.skel.nchannels, ntc = tgt.nchannels;
 	double *out = calloc((size_t)nf * (size_t)ntc, sizeof(double));
 	double *base = o.report && o.ro.method == RT_METHOD_EDM
@@ -321,13 +412,16 @@ int main(int argc, char **argv)
 	double (*end)[3] = calloc(RT_MAX_JOINTS, sizeof *end);
 	double (*sp)[3] = calloc((size_t)rig.np, sizeof *sp);
 	double (*op)[3] = calloc((size_t)rig.np, sizeof *op);
-	if (!out || !fs || !pos || !end || !sp || !op || (o.report && o.ro.method == RT_METHOD_EDM && !base)) {
+	if (!out || !fs || !pos || !end || !sp || !op || (o.report && o.ro.method == RT_METHOD_EDM && !base) ||
+	    (o.distances && !meas)) {
 		fprintf(stderr, "retarget: out of memory\n");
 		return 1;
 	}
 
 	rt_retargeter rt, rtb;
-	if (rt_retargeter_init(&rt, &rig, &o.ro, &err))
+	if (rt_retargeter_init(&rt, &rig, &o.ro, &err) ||
+	    (o.distances && rt_retargeter_set_anchors(&rt, suit.nanchors,
+						      (const double(*)[3])suit.anchor, &err)))
 		goto bad_input;
 	rt_retarget_opts bo = o.ro;
 	bo.method = RT_METHOD_ROTATIONS;
@@ -352,7 +446,17 @@ int main(int argc, char **argv)
 	for (long f = 0; f < nf; f++) {
 		const double *sf = src.motion + (size_t)f * (size_t)nsc;
 		double *tf = out + (size_t)f * (size_t)ntc;
-		if (rt_retarget_frame(&rt, sf, tf, &fs[f])) {
+		if (o.distances) {
+			rt_skel_fk(&src.skel, sf, pos, NULL, NULL);
+			int n = rt_suit_measure(&suit, (const double(*)[3])pos, sigma, o.dropout, &rng,
+						meas, RT_SUIT_MAX_MEAS);
+			int64_t t = (int64_t)((double)f * src.frame_time * 1e9);
+			if (rt_retarget_distances(&rt, meas, n, t, tf, &fs[f], &err)) {
+				fprintf(stderr, "retarget: %s: frame %ld: %s\n", o.src, f, err.msg);
+				outfile_abort(&so);
+				return EXIT_BADINPUT;
+			}
+		} else if (rt_retarget_frame(&rt, sf, tf, &fs[f])) {
 			fprintf(stderr, "retarget: %s: frame %ld: not finite\n", o.src, f);
 			outfile_abort(&so);
 			return EXIT_BADINPUT;
@@ -455,6 +559,27 @@ int main(int argc, char **argv)
 				  (double)b.mirrored_frames, !!base, "%.0f");
 		printf("  close-pair samples                 %ld (pairs >= 2 bones apart, source d/tau < 0.1)\n",
 		       q.close_samples);
+		if (o.distances) {
+			/* the same suit, noise and seed, side by side with the
+			 * position input */
+			rt_suit_eval ev;
+			if (rt_suit_evaluate(&rig, &o.ro, &suit, src.motion, nf, src.frame_time, sigma,
+					     o.dropout, o.seed, o.m_per_unit ? o.m_per_unit : 1, &ev,
+					     &err)) {
+				fprintf(stderr, "retarget: %s\n", err.msg);
+				return 1;
+			}
+			const char *u = o.m_per_unit ? "m" : "units";
+			printf("  distance input                     %d nodes, %d pairs, %d anchors; noise %.1f mm, dropout %.2f\n",
+			       suit.nnodes, suit.npairs, suit.nanchors, o.noise_mm, o.dropout);
+			printf("  live measured pairs per frame      %.1f\n", ev.pairs_mean);
+			printf("  joint error vs position input      mean %.4f %s  p95 %.4f %s (after a rigid fit)\n",
+			       ev.aligned_mean, u, ev.aligned_p95, u);
+			printf("  joint error vs position input      mean %.4f %s  p95 %.4f %s (no fit%s)\n",
+			       ev.unaligned_mean, u, ev.unaligned_p95, u,
+			       suit.nanchors ? ", placed by the anchors" : ": body frame");
+			printf("  mirror images caught               %ld\n", ev.flips);
+		}
 		free(t);
 		rt_metrics_free(&mq);
 		if (base)
@@ -472,6 +597,7 @@ int main(int argc, char **argv)
 	free(end);
 	free(sp);
 	free(op);
+	free(meas);
 	return 0;
 
 bad_input:

@@ -4,6 +4,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "rt_dist.h"
 #include "rt_math.h"
 #include "rt_pose.h"
 
@@ -46,6 +47,7 @@ void rt_retarget_opts_default(rt_retarget_opts *o)
 	o->predict = 1;
 	o->contact_gain = 100;
 	o->temporal = 10;
+	o->hold_ms = 100;
 }
 
 void rt_retarget_opts_paper(rt_retarget_opts *o)
@@ -68,9 +70,10 @@ int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
 	const rt_retarget_opts *q = &r->opt;
 	if (q->iters < 0 || q->first_iters < 0 || !(q->budget_ms >= 0) ||
 	    !(q->gtol >= 0) || !(q->contact_gain >= 0) || !(q->temporal >= 0) ||
-	    !isfinite(q->budget_ms) || !isfinite(q->contact_gain) || !isfinite(q->temporal))
+	    !isfinite(q->budget_ms) || !isfinite(q->contact_gain) || !isfinite(q->temporal) ||
+	    !(q->hold_ms >= 0) || !isfinite(q->hold_ms))
 		return rt_err_set(err, RT_ERR_INVALID,
-				  "invalid retarget options (negative or non-finite iterations, budget, tolerance, contact gain or temporal weight)");
+				  "invalid retarget options (negative or non-finite iterations, budget, tolerance, contact gain, temporal weight or hold time)");
 	r->d = calloc((size_t)rig->npairs, sizeof(double));
 	r->wf = calloc((size_t)rig->npairs, sizeof(double));
 	r->x = calloc((size_t)rig->np, sizeof(double[3]));
@@ -91,6 +94,8 @@ int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
 		rc = rt_solver_precondition(&r->solver, 1, q->temporal, err);
 		r->solver.pre_tol = RT_PRECOND_TOL;
 	}
+	if (!rc)
+		rc = rt_dist_state_init(r, err);
 	if (rc)
 		rt_retargeter_free(r);
 	return rc;
@@ -99,6 +104,7 @@ int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
 void rt_retargeter_free(rt_retargeter *r)
 {
 	rt_solver_free(&r->solver);
+	rt_dist_state_free(r);
 	free(r->d);
 	free(r->wf);
 	free(r->x);
@@ -111,7 +117,11 @@ void rt_retargeter_free(rt_retargeter *r)
 	memset(r, 0, sizeof *r);
 }
 
-void rt_retargeter_reset(rt_retargeter *r) { r->frames = 0; }
+void rt_retargeter_reset(rt_retargeter *r)
+{
+	r->frames = 0;
+	rt_dist_state_reset(r);
+}
 
 static int64_t deadline_after(int64_t t0, double ms)
 {
@@ -164,7 +174,7 @@ static int solve_step(rt_retargeter *r, int iters, int64_t deadline,
 		 * limb back into the mirror image. */
 		if (r->solver.mu > 0)
 			rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x,
-					     r->opt.temporal);
+					     r->solver.mu);
 		rc = rt_solver_solve(&r->solver, r->d, r->x, r->opt.iters,
 				     r->opt.gtol, deadline, &info);
 		if (rc)
@@ -252,7 +262,22 @@ int rt_retarget_pose(rt_retargeter *r, const double (*pos)[3],
 	int64_t ts = rt_now_ns(); /* the solve: weights, preconditioner, solver */
 	rt_rig_target_distances(rig, (const double(*)[3])r->p, r->d);
 	frame_weights(r);
+	int rc = rt_retarget_solve_points(r, src_frame, t0, ts, r->opt.temporal, &s);
+	if (rc)
+		return rc;
+	rt_pose_rotations(rig, src_frame, (const double(*)[3])r->x, tgt_frame);
+	r->frames++;
+	s.frame_us = (double)(rt_now_ns() - t0) / 1e3;
+	if (st)
+		*st = s;
+	return 0;
+}
 
+int rt_retarget_solve_points(rt_retargeter *r, const double *src_frame, int64_t t0,
+			     int64_t ts, double mu, rt_frame_stats *st)
+{
+	const rt_rig *rig = r->rig;
+	rt_frame_stats s = *st;
 	int64_t deadline = deadline_after(t0, r->opt.budget_ms);
 	int rc;
 	if (r->frames == 0) {
@@ -272,8 +297,7 @@ int rt_retarget_pose(rt_retargeter *r, const double (*pos)[3],
 				for (int i = 0; i < 3; i++)
 					r->x[q][i] += rig->leg_ratio *
 						      (r->p[q][i] - r->p_prev[q][i]);
-		rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x,
-				     r->opt.temporal);
+		rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x, mu);
 		rc = solve_step(r, r->opt.iters, deadline, &s);
 		/* a jump, relative to the previous frame and to the scale of
 		 * this one (stress / sum w d^2 below 1e-9 is converged in any
@@ -303,11 +327,6 @@ int rt_retarget_pose(rt_retargeter *r, const double (*pos)[3],
 		return rc;
 	r->prev_stress = s.stress;
 	s.solve_us = (double)(rt_now_ns() - ts) / 1e3;
-
-	rt_pose_rotations(rig, src_frame, (const double(*)[3])r->x, tgt_frame);
-	r->frames++;
-	s.frame_us = (double)(rt_now_ns() - t0) / 1e3;
-	if (st)
-		*st = s;
+	*st = s;
 	return 0;
 }

@@ -32,6 +32,9 @@ typedef struct rt_retarget_opts {
 	int predict;	     /* warm start moved by the source's motion (1) */
 	double contact_gain; /* C in 1 + C exp(-(d/tau / 0.1)^2) (100) */
 	double temporal;     /* mu of the pull towards the prediction (10) */
+	/* Distance input (rt_retarget_distances): a measured pair missing
+	 * from a frame keeps its last value this long, then drops out. */
+	double hold_ms; /* (100) */
 } rt_retarget_opts;
 
 void rt_retarget_opts_default(rt_retarget_opts *o);
@@ -48,6 +51,9 @@ typedef struct rt_frame_stats {
 	int converged;
 	int deadline_hit;
 	int flips_repaired; /* torso + limb flips repaired this frame */
+	/* distance input only */
+	int pairs_measured; /* point pairs with a live measurement (fresh or held) */
+	int anchored;	    /* 1: placed in the room by the anchors */
 } rt_frame_stats;
 
 typedef struct rt_retargeter {
@@ -65,6 +71,8 @@ typedef struct rt_retargeter {
 	double (*end)[3];
 	double *scratch_frame; /* tgt.nchannels */
 	long frames;	       /* frames solved since the last reset */
+	/* distance input (allocated at init, used by rt_retarget_dist_*) */
+	struct rt_dist_state *dist;
 } rt_retargeter;
 
 int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
@@ -90,5 +98,75 @@ int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
 int rt_retarget_pose(rt_retargeter *r, const double (*pos)[3],
 		     const double (*end)[3], const double *src_frame,
 		     double *tgt_frame, rt_frame_stats *st);
+
+/* ------------------------------------------------------ distance input
+ *
+ * A sensor suit measures distances between nodes worn on the body (and,
+ * with UWB, to fixed anchors in the room) instead of positions. The wearer's
+ * skeleton is the rig's source: it gives the bone lengths and tau. A
+ * measured pair (u, v) of wearer joints becomes the target distance
+ * ratio_uv * d (eq. 4) on the pair of points the joints sit at; pairs
+ * neither measured nor bones get no weight (except a weak prior on pairs
+ * two bones apart); confidence scales the weight. The wearer's own pose,
+ * solved from the raw distances first, plays the part of a position
+ * stream's source pose (prediction, alignment, limb repair): rt_dist.c.
+ *
+ * Anchors are points of the room with known positions (wearer units and
+ * axes, Y up). Their ranges to body nodes place the body in the room: the
+ * nodes' room positions are multilaterated and the wearer's pose is fitted
+ * to them, and the target to the wearer's pose as for a position stream
+ * (rotation, no reflection; root on leg_ratio x the wearer's root).
+ * Without anchors the output is in a body frame: the first frame is placed
+ * with its root at the origin and oriented as the wearer's rest pose; each
+ * later frame is rigidly fitted (torso-weighted) to the one before, so the
+ * body frame never spins or mirrors (and does not follow the wearer walking
+ * or turning, which distances cannot see). The mirror image the distances
+ * cannot exclude is decided by anatomy: feet point forwards and knees bend
+ * forwards in the pelvis frame (legs and their sides found from the rig and
+ * the joint names, right-handed axes).
+ *
+ * A retargeter takes one kind of input: positions (rt_retarget_frame,
+ * rt_retarget_pose) or distances (rt_retarget_dist_*); reset it to switch. */
+
+#define RT_MAX_ANCHORS 16
+/* Node id of anchor k (0 <= k < RT_MAX_ANCHORS) in rt_dist_meas.b. */
+#define RT_ANCHOR_NODE(k) (-1 - (k))
+#define RT_IS_ANCHOR_NODE(b) ((b) < 0 && (b) >= -RT_MAX_ANCHORS)
+#define RT_ANCHOR_INDEX(b) (-1 - (b))
+
+typedef struct rt_dist_meas {
+	int a;	     /* wearer (source) joint index */
+	int b;	     /* wearer joint index, or RT_ANCHOR_NODE(k) */
+	double d;    /* measured distance, wearer units (>= 0) */
+	double conf; /* confidence in (0, 1]; 0: no measurement (ignored) */
+} rt_dist_meas;
+
+/* Configure the room anchors (wearer units, Y up); n = 0: none. Returns 0
+ * or RT_ERR_INVALID (n out of range, a non-finite coordinate). Setup only
+ * (does not allocate, may be called again). */
+int rt_retargeter_set_anchors(rt_retargeter *r, int n, const double (*pos)[3],
+			      rt_err *err);
+
+/* Take in measurements at time t_ns (any clock, monotonic per stream):
+ * each replaces the held value of its pair. Pairs of two joints at the
+ * same point (a zero-length bone) and bone pairs (the skeleton knows their
+ * length better than a sensor) are ignored. Validates the whole batch
+ * first: a joint index out of range, an anchor not configured, a == b, a
+ * negative or non-finite distance or a confidence outside [0, 1] refuses
+ * it all (RT_ERR_INVALID, err names the entry and what was wrong; nothing
+ * is taken in). Never allocates. */
+int rt_retarget_dist_update(rt_retargeter *r, const rt_dist_meas *m, int n,
+			    int64_t t_ns, rt_err *err);
+
+/* Solve one frame at time t_ns from the measurements held (those older than
+ * hold_ms drop out) into tgt_frame (rig->tgt.nchannels values). Only
+ * RT_METHOD_EDM. Never allocates. */
+int rt_retarget_dist_solve(rt_retargeter *r, int64_t t_ns, double *tgt_frame,
+			   rt_frame_stats *st);
+
+/* rt_retarget_dist_update then rt_retarget_dist_solve. */
+int rt_retarget_distances(rt_retargeter *r, const rt_dist_meas *m, int n,
+			  int64_t t_ns, double *tgt_frame, rt_frame_stats *st,
+			  rt_err *err);
 
 #endif

@@ -46,6 +46,22 @@ fi
 "$bin" --version | grep -q "retarget" && ok "--version" || ko "--version"
 if "$bin" "$src" -o "$tmp/r.bvh" --report -q --budget-ms 0 | grep -q "close-pair error mean"; then
   ok "--report"; else ko "--report"; fi
+# a simulated sensor suit: distances in, the comparison with positions out
+if "$bin" "$src" -o "$tmp/d.bvh" --scale '*ForeArm=1.35' --distances default --units cmu \
+    --noise-mm 5 --dropout 0.1 --anchors default --report -q --budget-ms 0 >"$tmp/dist" 2>"$tmp/stderr" &&
+  grep -q "17 nodes, 136 pairs, 4 anchors" "$tmp/dist" &&
+  awk '/after a rigid fit/ {e = $7} END {exit !(e > 0 && e < 0.03)}' "$tmp/dist"; then
+  ok "--distances --report"; else ko "--distances --report: $(cat "$tmp/dist" "$tmp/stderr")"; fi
+[ "$(awk '/^Frames:/{print $2}' "$tmp/d.bvh")" = "$frames" ] && ok "--distances: every frame" || ko "--distances: every frame"
+# the same seed gives the same output, another seed another
+"$bin" "$src" -o "$tmp/d2.bvh" --distances default --units cmu --noise-mm 5 --seed 9 -q --budget-ms 0 &&
+  "$bin" "$src" -o "$tmp/d3.bvh" --distances default --units cmu --noise-mm 5 --seed 9 -q --budget-ms 0 &&
+  "$bin" "$src" -o "$tmp/d4.bvh" --distances default --units cmu --noise-mm 5 --seed 10 -q --budget-ms 0
+cmp -s "$tmp/d2.bvh" "$tmp/d3.bvh" && ok "--seed reproduces" || ko "--seed reproduces"
+cmp -s "$tmp/d2.bvh" "$tmp/d4.bvh" && ko "--seed changes the noise" || ok "--seed changes the noise"
+printf 'Hips Head\nHead LeftHand\nLeftHand Hips\nLeftFoot Head\n' >"$tmp/pairs.txt"
+"$bin" "$src" -o "$tmp/d5.bvh" --distances "@$tmp/pairs.txt" -q --budget-ms 0 && ok "--distances @FILE" || ko "--distances @FILE"
+
 # a real pair of morphologies through a map
 if "$bin" "$src" -o "$tmp/m.bvh" --target "$data/cmu-3dsmax_131_01-short.bvh" \
     --map "$data/cmu-mb-to-3dsmax.map" -q 2>"$tmp/stderr"; then
@@ -105,6 +121,15 @@ expect_bad "--scale negative factor" "positive" "$src" --scale 'LeftForeArm=-1.3
 expect_bad "--scale not a number" "not a number" "$src" --scale 'LeftForeArm=big'
 expect_bad "bad --method" "method" "$src" --method magic
 expect_bad "bad --iters" "iters" "$src" --iters -3
+expect_bad "--distances: unknown joint" "no joint \"Nose\"" "$src" --distances Hips,Nose
+expect_bad "--distances: one node" "two nodes" "$src" --distances Hips
+expect_bad "--noise-mm without --units" "units" "$src" --distances default --noise-mm 5
+expect_bad "--anchors without --distances" "need --distances" "$src" --anchors default
+expect_bad "bad --anchors" "anchor 2" "$src" --distances default --units cm --anchors '0,1,0;1,2'
+expect_bad "bad --dropout" "probability" "$src" --distances default --dropout 1.5
+expect_bad "bad --units" "units" "$src" --distances default --units furlongs
+printf 'Hips Head LeftHand\n' >"$tmp/badpairs.txt"
+expect_bad "bad pairs file" "badpairs.txt:1:" "$src" --distances "@$tmp/badpairs.txt"
 printf 'Hips Hips\nnonsense\n' >"$tmp/bad.map"
 expect_bad "malformed map" "bad.map:2:" "$src" --target "$data/cmu-3dsmax_131_01-short.bvh" --map "$tmp/bad.map"
 

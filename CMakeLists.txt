@@ -66,7 +66,7 @@ install(CODE "
   file(INSTALL DESTINATION \"\${_rd_root}/etc/retargetd\" TYPE FILE
        FILES \"${RD_SRC}/retargetd.conf.example\" RENAME retargetd.conf)
 ")
-install(FILES systemd/retargetd.conf.example proto/PROTOCOL.md README.md
+install(FILES systemd/retargetd.conf.example proto/PROTOCOL.md proto/HID.md README.md
   DESTINATION ${CMAKE_INSTALL_DOCDIR})
 # man pages, compressed as Debian ships them (gzip -9n: reproducible)
 set(RD_MANPAGES retarget.1 retarget-send.1 retarget-sub.1 retargetctl.1 retargetd.conf.5 retargetd.8)
@@ -99,8 +99,9 @@ set(CPACK_PACKAGING_INSTALL_PREFIX "/usr")
 set(CPACK_DEBIAN_FILE_NAME DEB-DEFAULT)
 set(CPACK_DEBIAN_PACKAGE_SECTION net)
 set(CPACK_DEBIAN_PACKAGE_PRIORITY optional)
+# libhidapi-hidraw0, libusb-1.0-0, libudev1: the sensor devices (rd_device.c)
 set(CPACK_DEBIAN_PACKAGE_DEPENDS
-  "libc6 (>= 2.34), libprotobuf-c1 (>= 1.0.1), libinih1 (>= 53), libsystemd0 (>= 246)")
+  "libc6 (>= 2.34), libprotobuf-c1 (>= 1.0.1), libinih1 (>= 53), libsystemd0 (>= 246), libhidapi-hidraw0 (>= 0.10), libusb-1.0-0 (>= 2:1.0.21), libudev1 (>= 183)")
 # procps: /bin/kill for the unit's ExecReload (minbase Debian lacks it)
 set(CPACK_DEBIAN_PACKAGE_RECOMMENDS "systemd, udev, procps")
 set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA

@@ -1,13 +1,23 @@
-/* retarget-send: replay a BVH take as a live joint-position stream.
+/* retarget-send: replay a BVH take as a live joint-position stream, or as
+ * the distances a sensor suit worn by the performer would measure.
  *
  *   retarget-send FILE.bvh [--to HOST:PORT] [--stream NAME]
  *                 [--rate realtime|max|HZ] [--loop] [--count N] [--units U]
+ *                 [--distances SPEC [--noise-mm S] [--dropout P]
+ *                  [--anchors SPEC] [--seed N]]
  *
  * Every BVH frame goes through forward kinematics and is sent as one
  * Frame of global joint positions (libretarget-client splits it when it
  * must). End Sites with a non-zero offset are sent as extra leaf joints
  * named "<joint>_end" (proto/PROTOCOL.md "End Sites"). Frames are paced on
  * absolute CLOCK_MONOTONIC deadlines, so the rate does not drift.
+ *
+ * --distances simulates a suit (rt_suit.h): the layout's pairs of body
+ * nodes measured from the same forward kinematics, with Gaussian noise and
+ * random dropouts, and with --anchors the ranges from every node to room
+ * anchors whose positions go into the announcement (PROTOCOL.md "Distance
+ * streams"). The announcement is the same as for positions, so the daemon
+ * retargets onto the same target either way.
  *
  * Exit status: 0 done (or stopped by SIGINT / SIGTERM), 2 bad input,
  * 1 other failure.
@@ -24,6 +34,7 @@
 #include <unistd.h>
 
 #include "rt_bvh.h"
+#include "rt_suit.h"
 #include "rtc.h"
 
 #define EXIT_BADINPUT 2
@@ -52,6 +63,21 @@ static const char usage_text[] =
 	"      --no-ends           do not send End Sites\n"
 	"      --announce-every S  re-announce every S seconds (default 2, 0: only\n"
 	"                          when the daemon asks)\n"
+	"Distances (a simulated sensor suit instead of positions):\n"
+	"      --distances SPEC    send the distances a suit would measure: SPEC is\n"
+	"                          default (17 nodes: pelvis, chest, head, shoulders,\n"
+	"                          elbows, wrists, hips, knees, ankles, toes; every\n"
+	"                          pair), A,B,C,... (these joints, every pair) or\n"
+	"                          @FILE (one joint, or one 'A B' pair, per line)\n"
+	"      --noise-mm S        Gaussian noise on every distance, S mm standard\n"
+	"                          deviation (converted with --units; default 0)\n"
+	"      --dropout P         each measurement missing with probability P (0..1,\n"
+	"                          default 0)\n"
+	"      --anchors SPEC      room anchors, announced, and their ranges to every\n"
+	"                          node measured: default (4 at the corners of a\n"
+	"                          6 m x 6 m room, 0.5 m and 2.5 m high) or\n"
+	"                          'x,y,z;x,y,z;...' in metres, Y up\n"
+	"      --seed N            seed of the noise and dropouts (default 1)\n"
 	"  -q, --quiet             no status line or summary\n"
 	"  -h, --help              this help\n"
 	"  -V, --version           print the version\n"
@@ -68,6 +94,9 @@ typedef struct opts {
 	rtc_units units;
 	rtc_up up;
 	double announce_every;
+	const char *distances, *anchors; /* suit layout and anchors, or NULL */
+	double noise_mm, dropout;
+	uint64_t seed;
 } opts;
 
 static volatile sig_atomic_t stop_flag;
@@ -96,7 +125,7 @@ static int parse_double(const char *s, double *v)
 
 static int parse_args(int argc, char **argv, opts *o)
 {
-	enum { O_UP = 256, O_NOENDS, O_ANNOUNCE };
+	enum { O_UP = 256, O_NOENDS, O_ANNOUNCE, O_DIST, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED };
 	static const struct option lo[] = {
 		{"to", required_argument, 0, 't'},
 		{"stream", required_argument, 0, 's'},
@@ -107,6 +136,11 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"up", required_argument, 0, O_UP},
 		{"no-ends", no_argument, 0, O_NOENDS},
 		{"announce-every", required_argument, 0, O_ANNOUNCE},
+		{"distances", required_argument, 0, O_DIST},
+		{"noise-mm", required_argument, 0, O_NOISE},
+		{"dropout", required_argument, 0, O_DROPOUT},
+		{"anchors", required_argument, 0, O_ANCHORS},
+		{"seed", required_argument, 0, O_SEED},
 		{"quiet", no_argument, 0, 'q'},
 		{"help", no_argument, 0, 'h'},
 		{"version", no_argument, 0, 'V'},
@@ -121,7 +155,9 @@ static int parse_args(int argc, char **argv, opts *o)
 	o->units_auto = 1;
 	o->count = -1;
 	o->announce_every = 2;
+	o->seed = 1;
 	opterr = 0;
+	int suit_opts = 0;
 	while ((c = getopt_long(argc, argv, ":t:s:r:ln:u:qhV", lo, NULL)) != -1) {
 		switch (c) {
 		case 't':
@@ -171,6 +207,33 @@ static int parse_args(int argc, char **argv, opts *o)
 				return bad("--announce-every: '%s' is not a number of seconds >= 0",
 					   optarg);
 			break;
+		case O_DIST: o->distances = optarg; break;
+		case O_NOISE:
+			if (parse_double(optarg, &o->noise_mm) || o->noise_mm < 0 ||
+			    o->noise_mm > 1e6)
+				return bad("--noise-mm: '%s' is not a number of millimetres >= 0",
+					   optarg);
+			suit_opts = 1;
+			break;
+		case O_DROPOUT:
+			if (parse_double(optarg, &o->dropout) || o->dropout < 0 || o->dropout > 1)
+				return bad("--dropout: '%s' is not a probability in 0..1", optarg);
+			suit_opts = 1;
+			break;
+		case O_ANCHORS:
+			o->anchors = optarg;
+			suit_opts = 1;
+			break;
+		case O_SEED: {
+			char *e;
+			errno = 0;
+			unsigned long long v = strtoull(optarg, &e, 0);
+			if (!*optarg || *e || errno || *optarg == '-')
+				return bad("--seed: '%s' is not a non-negative integer", optarg);
+			o->seed = v;
+			suit_opts = 1;
+			break;
+		}
 		case 'q': o->quiet = 1; break;
 		case 'h': fputs(usage_text, stdout); exit(0);
 		case 'V': printf("retarget-send (retargetd) %s\n", RT_VERSION); exit(0);
@@ -178,6 +241,8 @@ static int parse_args(int argc, char **argv, opts *o)
 		default: return bad("unknown option '%s'", argv[optind - 1]);
 		}
 	}
+	if (suit_opts && !o->distances)
+		return bad("%s--noise-mm, --dropout, --anchors and --seed need --distances", "");
 	if (optind >= argc)
 		return bad("%sno BVH file given", "");
 	if (optind + 1 < argc)
@@ -350,6 +415,37 @@ int main(int argc, char **argv)
 	if (o.units_auto)
 		o.units = infer_units(sk, &extent, &plausible);
 
+	/* --distances: the suit on the file's skeleton (its joints are the
+	 * first announced joints, so a node's joint index is its node id) */
+	static rt_suit suit;
+	static rt_suit_rng rng;
+	static rt_dist_meas meas[RT_SUIT_MAX_MEAS];
+	static rtc_distance dist[RT_SUIT_MAX_MEAS];
+	static float anc[RT_MAX_ANCHORS][3];
+	double sigma = 0;
+	if (o.distances) {
+		double m_per_unit = rtc_units_metres(o.units);
+		if (rt_suit_layout(&suit, sk, o.distances, &rerr) ||
+		    (o.anchors && rt_suit_anchors(&suit, o.anchors, 1.0 / m_per_unit, &rerr))) {
+			fprintf(stderr, "retarget-send: %s: %s\n", o.file, rerr.msg);
+			return EXIT_BADINPUT;
+		}
+		for (int k = 0; k < suit.nanchors; k++) {
+			/* the suit's anchors are Y up; the stream's axes are the
+			 * file's: a Y-up (x, y, z) is a Z-up (x, -z, y) */
+			double *a = suit.anchor[k];
+			if (o.up == RTC_UP_Z) {
+				double y = a[1];
+				a[1] = -a[2];
+				a[2] = y;
+			}
+			for (int i = 0; i < 3; i++)
+				anc[k][i] = (float)a[i];
+		}
+		sigma = o.noise_mm * 1e-3 / m_per_unit;
+		rt_suit_rng_seed(&rng, o.seed);
+	}
+
 	char stream[RTC_MAX_NAME + 1];
 	if (o.stream) {
 		if (strlen(o.stream) > RTC_MAX_NAME)
@@ -379,6 +475,12 @@ int main(int argc, char **argv)
 			       : 1;
 	}
 	rtc_sender_set_announce_interval(snd, o.announce_every);
+	if (suit.nanchors &&
+	    (rc = rtc_sender_set_anchors(snd, suit.nanchors, (const float(*)[3])anc, &err))) {
+		fprintf(stderr, "retarget-send: %s\n", err.msg);
+		rtc_sender_close(snd);
+		return 1;
+	}
 
 	struct sigaction sa;
 	memset(&sa, 0, sizeof sa);
@@ -401,6 +503,13 @@ int main(int argc, char **argv)
 			fprintf(stderr, plausible ? " (inferred from a %.4g-unit extent)"
 						  : " (default: a %.4g-unit extent fits no unit)",
 				extent);
+		if (o.distances)
+			fprintf(stderr,
+				"\nretarget-send: distances: %d nodes, %d pairs, %d anchors; noise "
+				"%g mm, "
+				"dropout %g, seed %llu",
+				suit.nnodes, suit.npairs, suit.nanchors, o.noise_mm, o.dropout,
+				(unsigned long long)o.seed);
 		fprintf(stderr, "\nretarget-send: stream '%s' -> %s:%d, session %016llx, ", stream,
 			o.host, o.port, (unsigned long long)rtc_sender_session(snd));
 		if (period > 0)
@@ -435,12 +544,28 @@ int main(int argc, char **argv)
 		}
 		const double *frame = bvh.motion + (size_t)f * (size_t)sk->nchannels;
 		rt_skel_fk(sk, frame, pos, NULL, end);
+		if (o.distances) {
+			int nm = rt_suit_measure(&suit, (const double(*)[3])pos, sigma, o.dropout,
+						 &rng, meas, RT_SUIT_MAX_MEAS);
+			for (int i = 0; i < nm; i++) {
+				dist[i].a = (unsigned)meas[i].a;
+				dist[i].b = RT_IS_ANCHOR_NODE(meas[i].b)
+						? RTC_ANCHOR_NODE(RT_ANCHOR_INDEX(meas[i].b))
+						: (unsigned)meas[i].b;
+				dist[i].d = (float)meas[i].d;
+				dist[i].confidence = (float)meas[i].conf;
+			}
+			rc = rtc_sender_send_distances(snd, dist, nm, RTC_NOW, &err);
+		} else {
 		for (int j = 0; j < n; j++) {
-			const double *v = src_of[j] >= 0 ? pos[src_of[j]] : end[-1 - src_of[j]];
+				const double *v =
+				    src_of[j] >= 0 ? pos[src_of[j]] : end[-1 - src_of[j]];
 			for (int k = 0; k < 3; k++)
 				fpos[j][k] = (float)v[k];
 		}
-		if ((rc = rtc_sender_send(snd, (const float(*)[3])fpos, RTC_NOW, &err))) {
+			rc = rtc_sender_send(snd, (const float(*)[3])fpos, RTC_NOW, &err);
+		}
+		if (rc) {
 			if (show)
 				fputc('\n', stderr);
 			fprintf(stderr, "retarget-send: %s: frame %ld: %s\n", o.file, f, err.msg);

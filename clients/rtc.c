@@ -27,6 +27,11 @@
 #define REFUSED_RETRY_MS 200	 /* Subscribe again after "port unreachable" */
 #define RCVBUF_BYTES (1 << 20)
 
+_Static_assert(RTC_MAX_JOINTS == RTW_MAX_JOINTS && RTC_MAX_ANCHORS == RTW_MAX_ANCHORS &&
+                   RTC_ANCHOR_NODE(0) == RTW_ANCHOR_NODE &&
+                   RTC_MAX_DIST_PAIRS == RTW_MAX_DIST_PAIRS,
+               "rtc.h limits are the protocol's (rt_wire.h)");
+
 /* ------------------------------------------------------------ common */
 
 static int seterr(rtc_err *err, int code, const char *fmt, ...)
@@ -271,6 +276,11 @@ struct rtc_sender {
 	char *orderp[RTC_MAX_JOINTS];
 	protobuf_c_boolean haspos[RTC_MAX_JOINTS];
 	float pos[RTC_MAX_JOINTS * 3];
+	int nanchors;
+	float anchors[RTC_MAX_ANCHORS * 3];
+	/* a distance frame being sent */
+	uint32_t node_a[RTC_MAX_DIST_PAIRS], node_b[RTC_MAX_DIST_PAIRS];
+	float dist[RTC_MAX_DIST_PAIRS], conf[RTC_MAX_DIST_PAIRS];
 	double interval;
 	int64_t next_announce_ns, last_answer_ns;
 	rtc_sender_stats stats;
@@ -383,6 +393,8 @@ static int sender_announce(rtc_sender *s, rtc_err *err)
 		an.n_has_position = (size_t)s->njoints;
 		an.has_position = s->haspos;
 	}
+	an.n_anchors = 3 * (size_t)s->nanchors;
+	an.anchors = s->anchors;
 	pk.body_case = RETARGETD__V1__PACKET__BODY_ANNOUNCE;
 	pk.announce = &an;
 	rc = split_send(s->fd, &pk, &s->stats.refused, &s->stats.datagrams, "announcement", err);
@@ -570,6 +582,78 @@ int rtc_sender_send(rtc_sender *s, const float (*pos)[3], int64_t capture_ns, rt
 	pk.body_case = RETARGETD__V1__PACKET__BODY_FRAME;
 	pk.frame = &fr;
 	if ((rc = split_send(s->fd, &pk, &s->stats.refused, &s->stats.datagrams, "frame", err)))
+		return rc;
+	s->next_seq++;
+	s->stats.frames++;
+	return 0;
+}
+
+int rtc_sender_set_anchors(rtc_sender *s, int n, const float (*xyz)[3], rtc_err *err)
+{
+	if (n < 0 || n > RTC_MAX_ANCHORS || (n && !xyz))
+		return seterr(err, n > RTC_MAX_ANCHORS ? RTC_ERR_LIMIT : RTC_ERR_INVALID,
+		              "%d anchors (0..%d)", n, RTC_MAX_ANCHORS);
+	for (int k = 0; k < n; k++)
+		for (int i = 0; i < 3; i++)
+			if (!isfinite(xyz[k][i]))
+				return seterr(err, RTC_ERR_INVALID, "anchor %d: not finite", k);
+	for (int k = 0; k < n; k++)
+		for (int i = 0; i < 3; i++)
+			s->anchors[3 * k + i] = xyz[k][i];
+	s->nanchors = n;
+	return sender_announce(s, err);
+}
+
+int rtc_sender_send_distances(rtc_sender *s, const rtc_distance *m, int n, int64_t capture_ns,
+                              rtc_err *err)
+{
+	rtw_packet pk;
+	Retargetd__V1__DistanceFrame fr = RETARGETD__V1__DISTANCE_FRAME__INIT;
+	int rc;
+
+	if (n < 0 || n > RTC_MAX_DIST_PAIRS || (n && !m))
+		return seterr(err, n < 0 || (n && !m) ? RTC_ERR_INVALID : RTC_ERR_LIMIT,
+		              "frame %llu: %d distances (0..%d)", (unsigned long long)s->next_seq,
+		              n, RTC_MAX_DIST_PAIRS);
+	for (int i = 0; i < n; i++) {
+		const rtc_distance *e = &m[i];
+		unsigned nj = (unsigned)s->njoints;
+		int b_ok = e->b < nj ||
+		           (e->b >= RTC_ANCHOR_NODE(0) && e->b < RTC_ANCHOR_NODE(s->nanchors));
+		if (e->a >= nj || !b_ok || e->a == e->b)
+			return seterr(
+			    err, RTC_ERR_INVALID,
+			    "frame %llu: distance %d: nodes %u-%u (%d joints, %d anchors)",
+			    (unsigned long long)s->next_seq, i, e->a, e->b, s->njoints,
+			    s->nanchors);
+		if (!isfinite(e->d) || e->d < 0 || !(e->confidence >= 0 && e->confidence <= 1))
+			return seterr(err, RTC_ERR_INVALID,
+			              "frame %llu: distance %d (%u-%u): %g, confidence %g: not a "
+			              "distance >= 0 with a confidence in [0, 1]",
+			              (unsigned long long)s->next_seq, i, e->a, e->b, e->d,
+			              e->confidence);
+		s->node_a[i] = e->a;
+		s->node_b[i] = e->b;
+		s->dist[i] = e->d;
+		s->conf[i] = e->confidence;
+	}
+	if ((rc = sender_service(s, err)) < 0)
+		return rc;
+	rtw_packet_init(&pk);
+	fr.stream = s->stream;
+	fr.session = s->session;
+	fr.sequence = s->next_seq;
+	fr.capture_ns = capture_ns == RTC_NOW ? rtc_now_ns() : capture_ns;
+	fr.skeleton_hash = s->hash;
+	fr.n_node_a = fr.n_node_b = fr.n_distance = fr.n_confidence = (size_t)n;
+	fr.node_a = s->node_a;
+	fr.node_b = s->node_b;
+	fr.distance = s->dist;
+	fr.confidence = s->conf;
+	pk.body_case = RETARGETD__V1__PACKET__BODY_DISTANCES;
+	pk.distances = &fr;
+	if ((rc = split_send(s->fd, &pk, &s->stats.refused, &s->stats.datagrams, "distance frame",
+	                     err)))
 		return rc;
 	s->next_seq++;
 	s->stats.frames++;

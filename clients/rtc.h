@@ -1,5 +1,5 @@
-/* libretarget-client: stream joint positions to retargetd, and subscribe to
- * the retargeted poses it publishes.
+/* libretarget-client: stream joint positions (or measured distances) to
+ * retargetd, and subscribe to the retargeted poses it publishes.
  *
  * The protocol is proto/PROTOCOL.md; this library does all of it: random
  * session ids, announcements (periodic and on request), splitting frames
@@ -172,6 +172,43 @@ RTC_API int rtc_sender_poll(rtc_sender *s, int timeout_ms, rtc_err *err);
 RTC_API int rtc_sender_new_session(rtc_sender *s, rtc_err *err);
 
 RTC_API void rtc_sender_get_stats(const rtc_sender *s, rtc_sender_stats *st);
+
+/* ------------------------------------------------------ distance streams
+ *
+ * A sensor suit measures distances between nodes on the body (and to room
+ * anchors) instead of positions (PROTOCOL.md "Distance streams"). The
+ * stream is announced with its wearer's skeleton exactly as a position
+ * stream; a session sends one kind of frame only (the daemon keeps the
+ * first kind it accepts). */
+
+#define RTC_MAX_ANCHORS    16
+#define RTC_ANCHOR_NODE(k) (1000u + (unsigned)(k)) /* node id of anchor k */
+#define RTC_MAX_DIST_PAIRS 4096                    /* pairs in one frame */
+
+/* One measured distance: nodes a and b are joint indices of the announced
+ * skeleton (joints the daemon takes as End Sites excluded); b may be an
+ * anchor, RTC_ANCHOR_NODE(k). */
+typedef struct rtc_distance {
+	unsigned a, b;
+	float d;          /* skeleton units, >= 0 */
+	float confidence; /* 0 .. 1 (0: not measured) */
+} rtc_distance;
+
+/* Room anchors (x, y, z each, in the skeleton's units and up axis; at most
+ * RTC_MAX_ANCHORS; n = 0: none). They go into every announcement from now
+ * on, and one is sent at once. */
+RTC_API int rtc_sender_set_anchors(rtc_sender *s, int n, const float (*xyz)[3], rtc_err *err);
+
+/* Send one frame of n measured distances (0 is a frame in which nothing
+ * was measured), split by pair range into as many datagrams as needed.
+ * The frame takes the next sequence number, as rtc_sender_send does; the
+ * same announcements and requests are handled before it. A node out of
+ * range (a joint index past the skeleton, an anchor not set, a == b), a
+ * negative or non-finite distance or a confidence outside [0, 1] refuses
+ * the frame (RTC_ERR_INVALID, no sequence number used); more than
+ * RTC_MAX_DIST_PAIRS: RTC_ERR_LIMIT. */
+RTC_API int rtc_sender_send_distances(rtc_sender *s, const rtc_distance *m, int n,
+                                      int64_t capture_ns, rtc_err *err);
 
 /* ============================================================ subscriber */
 

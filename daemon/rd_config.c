@@ -17,6 +17,7 @@ void rd_cli_init(rd_cli *c)
 	memset(c, 0, sizeof *c);
 	c->max_subscribers = -1;
 	c->budget_ms = -1;
+	c->hold_ms = -1;
 	c->log_level = -1;
 	c->busy_poll_us = -1;
 	c->sched_fifo = -1;
@@ -69,6 +70,7 @@ void rd_config_defaults(rd_config *c)
 	c->subscriber_timeout_ms = 3000;
 	c->stream_timeout_ms = 10000;
 	c->budget_ms = 5.0;
+	c->hold_ms = 100;
 	c->log_level = RD_LOG_INFO;
 	/* 120 Hz x 128 joints with both contents is < 1000 datagrams/s; one
 	 * process sending 64 such streams from one socket stays below this */
@@ -77,6 +79,7 @@ void rd_config_defaults(rd_config *c)
 	c->busy_poll_us = 0;
 	c->nprofiles = 1;
 	copy(c->profiles[0].name, RD_NAME_LEN, RD_DEFAULT_PROFILE);
+	rd_devcfg_defaults(&c->devices);
 }
 
 const rd_profile_def *rd_config_find_profile(const rd_config *c, const char *name)
@@ -208,6 +211,9 @@ static int daemon_key(parse_ctx *p, const char *k, const char *v)
 	} else if (!strcmp(k, "budget_ms")) {
 		if (parse_double(v, 0.05, 1000, &c->budget_ms))
 			return fail(p, "[daemon] %s: '%s' is not a number in 0.05..1000", k, v);
+	} else if (!strcmp(k, "hold_ms")) {
+		if (parse_double(v, 0, 10000, &c->hold_ms))
+			return fail(p, "[daemon] %s: '%s' is not a number in 0..10000", k, v);
 	} else if (!strcmp(k, "log_level")) {
 		int l = rd_log_parse_level(v);
 		if (l < 0)
@@ -301,7 +307,14 @@ static int handler(void *user, const char *section, const char *k, const char *v
 		copy(r->profile, RD_NAME_LEN, v);
 		return 1;
 	}
-	return fail(p, "unknown section [%s] (daemon, profile NAME, stream NAME)%s", section, "");
+	if (!strcmp(section, "devices") || !strncmp(section, "device ", 7)) {
+		char m[RT_ERR_LEN];
+		if (rd_devcfg_key(&p->c->devices, section, k, v, m, sizeof m))
+			return fail(p, "%s%s", m, "");
+		return 1;
+	}
+	return fail(p, "unknown section [%s] (daemon, profile NAME, stream NAME, devices, device NAME)%s",
+		    section, "");
 }
 
 int rd_split_hostport(const char *s, char *host, size_t hcap, char *port, size_t pcap,
@@ -348,7 +361,7 @@ static int check(const rd_config *c, rt_err *err)
 			return rt_err_set(err, RT_ERR_PARSE,
 					  "[profile %s]: map needs a target (a map pairs the sender's joints with another skeleton's)",
 					  c->profiles[i].name);
-	return 0;
+	return rd_devcfg_check(&c->devices, err);
 }
 
 int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err)
@@ -384,6 +397,8 @@ int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err)
 		c->max_subscribers = cli->max_subscribers;
 	if (cli->budget_ms >= 0)
 		c->budget_ms = cli->budget_ms;
+	if (cli->hold_ms >= 0)
+		c->hold_ms = cli->hold_ms;
 	if (cli->log_level >= 0)
 		c->log_level = cli->log_level;
 	if (cli->busy_poll_us >= 0)

@@ -3,12 +3,14 @@
  *
  *   [daemon]          listen, control, max_subscribers, max_streams,
  *                     subscriber_timeout_ms, stream_timeout_ms, budget_ms,
+ *                     hold_ms,
  *                     log_level, source_rate, source_burst, busy_poll_us,
  *                     cpu_affinity, sched_fifo, mlockall (real-time knobs,
  *                     applied at start only)
  *   [profile NAME]    target (BVH; absent: the sender's own skeleton), map,
  *                     scale (space-separated NAME=F list, applied in order)
  *   [stream NAME]     profile = NAME
+ *   [devices], [device NAME]  sensor devices (rd_devcfg.h)
  *
  * The profile called "default" is what every stream without a [stream]
  * section gets; without one it is the sender's own skeleton, unscaled.
@@ -19,6 +21,7 @@
 #ifndef RD_CONFIG_H
 #define RD_CONFIG_H
 
+#include "rd_devcfg.h"
 #include "rt_error.h"
 
 #define RD_PATH_LEN 1024
@@ -54,6 +57,7 @@ typedef struct rd_config {
 	int subscriber_timeout_ms;
 	int stream_timeout_ms;
 	double budget_ms;
+	double hold_ms; /* distance streams: a pair missing keeps its value this long */
 	int log_level; /* rd_level */
 	int source_rate;  /* datagrams per second a source may send... */
 	int source_burst; /* ...and in a burst, before it is dropped */
@@ -65,6 +69,7 @@ typedef struct rd_config {
 	rd_profile_def profiles[RD_MAX_PROFILES];
 	int nrules;
 	rd_stream_rule rules[RD_MAX_RULES];
+	rd_devices_cfg devices; /* [devices], [device NAME] */
 } rd_config;
 
 /* Overrides from the command line; NULL / -1 / 0 count: not given. */
@@ -78,6 +83,7 @@ typedef struct rd_cli {
 	const char *scales[RD_MAX_SCALES];
 	int max_subscribers;
 	double budget_ms;
+	double hold_ms;
 	int log_level;
 	int busy_poll_us;
 	const char *cpu_affinity;

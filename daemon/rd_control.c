@@ -67,8 +67,9 @@ static void status(rd_daemon *d, sbuf *b)
 	char ab[80];
 	sb_printf(b, "retargetd %s, pid %d, up %.1f s, listening on %s, control %s\n", RD_VERSION,
 		  (int)getpid(), ago_s(now, d->start_ns), d->listen_name, d->cfg.control);
-	sb_printf(b, "budget %.2f ms, stream timeout %d ms, subscriber timeout %d ms, single-threaded\n",
-		  d->cfg.budget_ms, d->cfg.stream_timeout_ms, d->cfg.subscriber_timeout_ms);
+	sb_printf(b, "budget %.2f ms, distance hold %.0f ms, stream timeout %d ms, subscriber timeout %d ms, single-threaded\n",
+		  d->cfg.budget_ms, d->cfg.hold_ms, d->cfg.stream_timeout_ms,
+		  d->cfg.subscriber_timeout_ms);
 	sb_printf(b,
 		  "datagrams: %llu in (%llu batches, p50 %.0f p99 %.0f per batch), %llu out, %llu send errors\n",
 		  (unsigned long long)d->datagrams_in, (unsigned long long)d->batches,
@@ -93,15 +94,29 @@ static void status(rd_daemon *d, sbuf *b)
 		for (int k = 0; k < d->sub_cap; k++)
 			if (d->subs[k].used && rd_sub_wants(&d->subs[k], s))
 				nsub++;
-		sb_printf(b, "  %s: profile %s, session %016llx, from %s, last datagram %.1f s ago\n",
-			  s->name, s->profile, (unsigned long long)s->session,
-			  rd_addr_str(&s->peer, s->peerlen, ab, sizeof ab), ago_s(now, s->last_rx_ns));
+		const char *from = s->local ? s->attached ? "a local device" : "a local device (gone)"
+					    : rd_addr_str(&s->peer, s->peerlen, ab, sizeof ab);
+		sb_printf(b, "  %s: profile %s, session %016llx, from %s, last input %.1f s ago\n",
+			  s->name, s->profile, (unsigned long long)s->session, from,
+			  ago_s(now, s->last_rx_ns));
 		if (s->rigged)
 			sb_printf(b, "    skeleton %d joints -> target %d joints (%d points), target hash %08x\n",
 				  s->src.njoints, s->rig.tgt.njoints, s->rig.np, s->tgt_hash);
 		else
 			sb_printf(b, "    skeleton %d joints, NOT RETARGETED: %s\n", s->src.njoints,
 				  s->rig_error);
+		sb_printf(b, "    input %s", rd_input_name(s->input));
+		if (s->nanchors)
+			sb_printf(b, ", %d anchors", s->nanchors);
+		if (s->input == RD_INPUT_DISTANCES)
+			sb_printf(b,
+				  "; distance parts %llu, pairs %llu, frames solved with parts missing %llu; last solve: %d pairs measured%s",
+				  (unsigned long long)s->dist_parts, (unsigned long long)s->dist_pairs,
+				  (unsigned long long)s->dist_partial, s->last.pairs_measured,
+				  s->last.anchored ? ", placed by the anchors" : ", body frame");
+		if (s->local)
+			sb_printf(b, "; local source gone %llu times", (unsigned long long)s->sources_gone);
+		sb_printf(b, "\n");
 		sb_printf(b,
 			  "    frames in %llu, out %llu; datagrams %llu; announces %llu; new sessions %llu; lost (sequence gaps) %llu\n",
 			  (unsigned long long)s->frames_in, (unsigned long long)s->frames_out,
@@ -192,6 +207,15 @@ static void counters(rd_daemon *d, sbuf *b)
 		S("deadline_misses", s->deadline_misses);
 		S("solver_deadline_hits", s->solver_deadline_hits);
 		S("poses_sent", s->poses_sent);
+		S("local", s->local);
+		S("attached", s->local && s->attached);
+		S("sources_gone", s->sources_gone);
+		S("anchors", s->nanchors);
+		S("dist_parts", s->dist_parts);
+		S("dist_pairs", s->dist_pairs);
+		S("dist_partial", s->dist_partial);
+		S("pairs_measured", s->last.pairs_measured);
+		S("anchored", s->last.anchored);
 		S("solve_us_p50", rd_hist_quantile(&s->solve_hist, 0.5));
 		S("solve_us_p99", rd_hist_quantile(&s->solve_hist, 0.99));
 		S("latency_us_p50", rd_hist_quantile(&s->latency_hist, 0.5));
@@ -200,6 +224,7 @@ static void counters(rd_daemon *d, sbuf *b)
 			sb_printf(b, "stream.%s.drop.%s %llu\n", s->name, rd_drop_name((rd_drop)r),
 				  (unsigned long long)s->drops[r]);
 		sb_printf(b, "stream.%s.profile %s\n", s->name, s->profile);
+		sb_printf(b, "stream.%s.input %s\n", s->name, rd_input_name(s->input));
 #undef S
 	}
 	for (int i = 0; i < d->sub_cap; i++) {
@@ -226,6 +251,12 @@ char *rd_status_text(rd_daemon *d, int want_counters)
 		counters(d, &b);
 	else
 		status(d, &b);
+	char *dev = rd_devices_text(&d->devices, want_counters); /* sensor devices */
+	if (dev)
+		sb_printf(&b, "%s", dev);
+	else
+		b.oom = 1;
+	free(dev);
 	if (b.oom) {
 		free(b.p);
 		return NULL;

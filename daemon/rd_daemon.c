@@ -5,7 +5,8 @@
  * so the daemon runs the same outside systemd):
  *   READY=1     once the UDP socket is bound (or taken from socket
  *               activation), the control socket is open and devices are
- *               enumerated (there are none yet), just before the loop runs
+ *               enumerated and the ones present opened (rd_device.c), just before the
+ *               loop runs
  *   STATUS=     streams, subscribers, drops; every RD_STATUS_MS
  *   RELOADING=1 / READY=1 around a SIGHUP reload
  *   STOPPING=1  on SIGTERM / SIGINT
@@ -73,6 +74,7 @@ static void on_tick(void *ctx, int fd, uint32_t events)
 	rd_streams_tick(d, now);
 	rd_subs_tick(d, now);
 	rd_control_tick(d, now);
+	rd_devices_tick(&d->devices, now);
 	rd_cookie_tick(&d->jar, now / 1000000000);
 	if (d->notify && now - d->status_ns >= (int64_t)RD_STATUS_MS * 1000000) {
 		d->status_ns = now;
@@ -179,8 +181,15 @@ int rd_daemon_init(rd_daemon *d, const rd_cli *cli, rt_err *err)
 	d->tick_fd = t;
 	if ((rc = watchdog_open(d, err)))
 		return rc;
-	/* devices would be enumerated here (none yet): READY=1 follows in
+	/* the devices are enumerated (and opened) here: READY=1 follows in
 	 * rd_daemon_run, once everything above is in place */
+	rd_devspecs ds;
+	if ((rc = rd_devices_prepare(&ds, &d->cfg.devices, err)))
+		return rc == RT_ERR_NOMEM ? rc : RT_ERR_PARSE;
+	rd_devsink sink;
+	rd_devices_daemon_sink(&sink, d);
+	if ((rc = rd_devices_init(&d->devices, &d->loop, &sink, &ds, err)))
+		return rc;
 	return 0;
 }
 
@@ -216,6 +225,7 @@ int rd_daemon_run(rd_daemon *d)
 
 void rd_daemon_free(rd_daemon *d)
 {
+	rd_devices_free(&d->devices); /* before the loop and the streams it feeds */
 	rd_control_close(d);
 	if (d->udp_fd >= 0)
 		close(d->udp_fd);
@@ -259,8 +269,15 @@ static void reload(rd_daemon *d)
 		return;
 	}
 	rd_profiles np;
+	rd_devspecs ds;
 	if (rd_config_build(nc, &d->cli, &err) || rd_profiles_load(&np, nc, &err)) {
 		rd_log(RD_LOG_ERR, "SIGHUP: %s; configuration unchanged", err.msg);
+		free(nc);
+		return;
+	}
+	if (rd_devices_prepare(&ds, &nc->devices, &err)) {
+		rd_log(RD_LOG_ERR, "SIGHUP: %s; configuration unchanged", err.msg);
+		rd_profiles_free(&np);
 		free(nc);
 		return;
 	}
@@ -291,6 +308,7 @@ static void reload(rd_daemon *d)
 	d->reloads++;
 	rd_log(RD_LOG_NOTICE, "SIGHUP: configuration reloaded (%d profiles)", d->profiles.n);
 	rd_streams_reprofile(d);
+	rd_devices_apply(&d->devices, &ds);
 }
 
 /* ------------------------------------------------------ real-time knobs */

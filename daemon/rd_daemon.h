@@ -2,11 +2,15 @@
  *
  *   rd_net.c      the UDP socket: batched receive (recvmmsg), per-source
  *                 token buckets, dispatch by message kind, batched send
- *   rd_stream.c   streams: announcements, frames (reassembly, sequence
- *                 checks, the one-slot mailbox), solving, retiring
+ *   rd_stream.c   streams: announcements, frames of positions and of
+ *                 distances (reassembly, sequence checks, the one-slot
+ *                 mailbox), solving, retiring; streams fed from inside the
+ *                 daemon (rd_stream_local: sensor devices)
  *   rd_sub.c      subscribers: cookies, subscriptions, publishing poses
  *                 and target skeletons
  *   rd_control.c  the control socket and `retargetctl status`
+ *   rd_device.c   sensor devices (USB/HID, proto/HID.md) feeding local
+ *                 streams: rd_device.h
  *   rd_daemon.c   start, reload (SIGHUP), housekeeping, stop
  *
  * Single-threaded: one event loop (rd_loop.c) runs everything, so nothing
@@ -32,6 +36,7 @@
 
 #include "rd_config.h"
 #include "rd_cookie.h"
+#include "rd_device.h"
 #include "rd_hist.h"
 #include "rd_log.h"
 #include "rd_loop.h"
@@ -62,8 +67,22 @@ typedef enum rd_drop {
 	RD_DROP_NOT_ANNOUNCED, /* another session or skeleton hash than announced */
 	RD_DROP_NO_RIG,	       /* the stream could not be paired with its profile */
 	RD_DROP_SOLVE,	       /* the solver refused the frame */
+	RD_DROP_INPUT,	       /* positions to a distance stream or distances to a
+				* position stream (the first frame of a session decides) */
+	RD_DROP_PARTS,	       /* a distance part whose part count is not its frame's */
+	RD_DROP_DIST_NODE,     /* a distance pair naming no wearer joint: past the
+				* announced joints, or an End Site joint */
+	RD_DROP_DIST_REFUSED,  /* the retargeter refused a batch of distances (an
+				* anchor not announced, ...: rt_retarget_dist_update) */
 	RD_DROP_COUNT_
 } rd_drop;
+
+/* What a stream's frames carry (PROTOCOL.md "Distance streams"). */
+typedef enum rd_input {
+	RD_INPUT_NONE = 0,	/* no frame accepted in this session yet */
+	RD_INPUT_POSITIONS = 1, /* Frame: joint positions */
+	RD_INPUT_DISTANCES = 2, /* DistanceFrame (or a local source): distances */
+} rd_input;
 
 /* Why a datagram was dropped before (or without) reaching a stream; the
  * first RTW_REJ_COUNT_ are rtw_decode's reasons. */
@@ -79,6 +98,8 @@ typedef enum rd_bad {
 
 const char *rd_drop_name(rd_drop r);
 const char *rd_bad_name(int r);
+/* "none", "positions", "distances" */
+const char *rd_input_name(int input);
 
 typedef struct rd_stream {
 	int idx;
@@ -131,6 +152,24 @@ typedef struct rd_stream {
 	float p_pos[RTW_MAX_JOINTS][3];
 	double in_pos[RTW_MAX_JOINTS][3]; /* solve input (Y up) */
 	double in_end[RTW_MAX_JOINTS][3];
+	int input; /* rd_input of this session: its first accepted frame's */
+
+	/* fed from inside the daemon (rd_stream_local), not over UDP; attached:
+	 * its source is connected (the stream is then not retired) */
+	int local, attached;
+	/* room anchors, as announced (the stream's units and axes) */
+	int nanchors;
+	double anchors[RTW_MAX_ANCHORS][3];
+	/* distance frames: the frame in progress, or the last one. Parts
+	 * are independent: each is taken in when it arrives; the frame goes
+	 * to the mailbox once all parts are in or a newer frame begins. */
+	int d_valid, d_open;
+	uint64_t d_seq;
+	uint32_t d_parts; /* 0: a local source (complete at end_of_frame) */
+	uint64_t d_have;  /* parts received, a bit each */
+	int64_t d_capture_ns;
+	int64_t d_clock; /* the retargeter's distance clock: never goes back */
+	rt_dist_meas d_buf[RTW_MAX_DIST_PAIRS]; /* one part, in wearer joints */
 
 	/* the last solve's output */
 	float out_rot[RTW_MAX_JOINTS * 4];
@@ -142,6 +181,10 @@ typedef struct rd_stream {
 	uint64_t datagrams, frames_in, frames_out, drops[RD_DROP_COUNT_];
 	uint64_t deadline_misses, solver_deadline_hits, sessions, lost, announces, rebuilds;
 	uint64_t poses_sent;
+	uint64_t dist_parts;   /* distance parts (local: batches) taken in */
+	uint64_t dist_pairs;   /* measurements taken in */
+	uint64_t dist_partial; /* distance frames solved with parts missing */
+	uint64_t sources_gone; /* local: its source went away */
 	rd_hist solve_hist, latency_hist;
 } rd_stream;
 
@@ -246,6 +289,8 @@ typedef struct rd_daemon {
 	rd_ratelimit rl_bad, rl_stream, rl_sub;
 
 	rd_ctl ctl[RD_CTL_MAX];
+
+	rd_devices devices; /* sensor devices (rd_device.c) */
 } rd_daemon;
 
 /* ---------------------------------------------------------- rd_daemon.c */
@@ -285,6 +330,9 @@ void rd_stream_on_announce(rd_daemon *d, const rtw_packet *p, const struct socka
 			   socklen_t flen, int64_t rx_ns, size_t dlen);
 void rd_stream_on_frame(rd_daemon *d, const rtw_packet *p, const struct sockaddr_storage *from,
 			socklen_t flen, int64_t rx_ns, size_t dlen);
+void rd_stream_on_distances(rd_daemon *d, const rtw_packet *p,
+			    const struct sockaddr_storage *from, socklen_t flen, int64_t rx_ns,
+			    size_t dlen);
 /* Solve the newest pending frame of every stream and publish it. */
 void rd_streams_solve_pending(rd_daemon *d);
 /* Retire streams silent for stream_timeout_ms. */
@@ -292,6 +340,49 @@ void rd_streams_tick(rd_daemon *d, int64_t now);
 /* After a reload: rebuild the rig of every stream whose profile changed. */
 void rd_streams_reprofile(rd_daemon *d);
 rd_stream *rd_stream_find(rd_daemon *d, const char *name);
+
+/* Streams fed from inside the daemon: a sensor device (rd_device*.c)
+ * instead of a UDP sender. The stream is the same as a UDP one from there
+ * on: profile by name, rig, solving, subscribers, counters, and the same
+ * code takes the distances in. The pointer returned stays valid until
+ * rd_stream_local_gone (or rd_daemon_free): while its source is attached
+ * the stream is never retired, as a UDP stream whose sender keeps
+ * announcing is not (libretarget-client re-announces every 2 s, idle or
+ * not); after rd_stream_local_gone it is retired by the usual rule
+ * (stream_timeout_ms without input, counted from then). A UDP Announce
+ * cannot take the name of an attached local stream (dropped, counted
+ * bad_announce); rd_stream_local takes over a UDP stream of that name
+ * (the latest announcement wins, as between UDP senders). */
+
+/* Create or re-announce a stream fed from inside the daemon (no UDP
+ * peer); wearer in its own units/axes like an Announce (units: a
+ * Retargetd__V1__Units value, up_z: Z up; End Sites as the skeleton's
+ * has_end), profile chosen as for UDP streams by name; anchors in the
+ * wearer's units and axes. The same session and skeleton again is a
+ * repeat (only the anchors are updated); another session or skeleton
+ * resets the stream as an Announce does. NULL with err on a bad argument
+ * (name, skeleton, units, anchors) or a full stream table; a stream whose
+ * wearer cannot be paired with its profile is returned unrigged, in the
+ * error state a UDP stream gets (rig_error; its distances are refused). */
+rd_stream *rd_stream_local(rd_daemon *d, const char *name, uint64_t session,
+			   const rt_skeleton *wearer, int units, int up_z, int nanchors,
+			   const double (*anchors)[3], rt_err *err);
+/* Distances of frame seq (joint indices of the wearer skeleton as given;
+ * b may be RT_ANCHOR_NODE(k); distances in the wearer's units) measured at
+ * capture_ns (the source's clock) and received at rx_ns (CLOCK_MONOTONIC):
+ * the same path as a UDP DistanceFrame part. Several calls may make one
+ * frame (the same seq); end_of_frame = 1 on the last one hands the frame to
+ * the solver, as does the first call of a newer seq. Returns 0, or
+ * RT_ERR_INVALID / RT_ERR_LIMIT with err when the batch was dropped:
+ * counted by reason (no rig, late, other input, more than
+ * RTW_MAX_DIST_PAIRS, refused by the retargeter), or not at all when s has
+ * no local source attached (gone, or a UDP sender's now). */
+int rd_stream_local_distances(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t capture_ns,
+			      int64_t rx_ns, const rt_dist_meas *m, int n, int end_of_frame,
+			      rt_err *err);
+/* The source went away: counted, stream kept for its subscribers until
+ * the usual retirement. */
+void rd_stream_local_gone(rd_daemon *d, rd_stream *s);
 
 /* ------------------------------------------------------------- rd_sub.c */
 int rd_subs_init(rd_daemon *d, rt_err *err);

@@ -336,6 +336,9 @@ static void dispatch(rd_daemon *d, const uint8_t *buf, size_t len, int truncated
 	case RETARGETD__V1__PACKET__BODY_FRAME:
 		rd_stream_on_frame(d, p, from, fl, rx_ns, len);
 		break;
+	case RETARGETD__V1__PACKET__BODY_DISTANCES:
+		rd_stream_on_distances(d, p, from, fl, rx_ns, len);
+		break;
 	case RETARGETD__V1__PACKET__BODY_ANNOUNCE:
 		rd_stream_on_announce(d, p, from, fl, rx_ns, len);
 		break;

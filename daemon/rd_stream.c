@@ -22,6 +22,22 @@
  * datagram of the old session (reordered, duplicated) is dropped as
  * "stale_session" without asking anything, and cannot flip the stream
  * back.
+ *
+ * Distances (PROTOCOL.md "Distance streams"). A DistanceFrame carries
+ * measured distances between announced joints, and from joints to the
+ * announcement's room anchors, instead of positions. Its parts are
+ * independent: each is taken into the retargeter when it arrives
+ * (rt_retarget_dist_update: a pair keeps its value for hold_ms), so a
+ * lost part only means its pairs were not measured this frame. The frame
+ * goes to the mailbox when all its parts are in, or when a part of a newer
+ * frame arrives first, and is solved from everything held then
+ * (rt_retarget_dist_solve). The first frame a session has accepted decides
+ * the stream's input, positions or distances; frames of the other kind are
+ * dropped ("input").
+ *
+ * Local streams (rd_stream_local) are fed from inside the daemon by a
+ * sensor device instead of a UDP sender and go through the same
+ * announcement, distance and solving code.
  */
 #include <math.h>
 #include <stdio.h>
@@ -35,9 +51,67 @@ const char *rd_drop_name(rd_drop r)
 {
 	static const char *const n[RD_DROP_COUNT_] = {
 		"late",	   "duplicate", "incomplete", "overrun", "stale_session",
-		"joints",  "not_announced", "no_rig", "solve",
+		"joints",  "not_announced", "no_rig", "solve", "input", "parts",
+		"dist_node", "dist_refused",
 	};
 	return (unsigned)r < RD_DROP_COUNT_ ? n[r] : "?";
+}
+
+const char *rd_input_name(int input)
+{
+	switch (input) {
+	case RD_INPUT_POSITIONS: return "positions";
+	case RD_INPUT_DISTANCES: return "distances";
+	}
+	return "none";
+}
+
+/* The stream's units and axes -> the retargeter's. Axes: Y up (a Z-up
+ * point is turned, PROTOCOL.md 4). Lengths: the rig is built from the
+ * announced skeleton as it is, in the announced units, so positions and
+ * measured distances are taken in those units unscaled. Every point a
+ * stream brings in (frame positions, anchors) goes through point_in and
+ * every length (measured distances) through length_in, so the two cannot
+ * drift apart. */
+static void point_in(const rd_stream *s, double v[3])
+{
+	if (s->up_z)
+		rd_to_yup(v);
+}
+
+static double length_in(const rd_stream *s, double d)
+{
+	(void)s;
+	return d;
+}
+
+/* Hand the stream's anchors to its retargeter (when its rig is built,
+ * and when an announcement changed them). */
+static void apply_anchors(rd_stream *s)
+{
+	double a[RTW_MAX_ANCHORS][3];
+	rt_err err;
+	if (!s->rigged)
+		return;
+	for (int k = 0; k < s->nanchors; k++) {
+		memcpy(a[k], s->anchors[k], sizeof a[k]);
+		point_in(s, a[k]);
+	}
+	if (rt_retargeter_set_anchors(&s->rt, s->nanchors, (const double(*)[3])a, &err))
+		rd_log(RD_LOG_ERR, "stream %s: anchors not used: %s", s->name, err.msg);
+}
+
+/* Take an announcement's anchors; 1 if they differ from the stream's. */
+static int take_anchors(rd_stream *s, int n, const double (*a)[3])
+{
+	int changed = n != s->nanchors;
+	for (int k = 0; k < n; k++)
+		for (int i = 0; i < 3; i++) {
+			changed |= s->anchors[k][i] != a[k][i];
+			s->anchors[k][i] = a[k][i];
+		}
+	s->nanchors = n;
+	return changed;
 }
 
 const char *rd_bad_name(int r)
@@ -260,6 +334,7 @@ static void rig_stream(rd_daemon *d, rd_stream *s)
 	rt_retarget_opts o;
 	rt_retarget_opts_default(&o);
 	o.budget_ms = d->cfg.budget_ms;
+	o.hold_ms = d->cfg.hold_ms;
 	rc = rt_retargeter_init(&s->rt, &s->rig, &o, &err);
 	if (rc) {
 		rt_rig_free(&s->rig);
@@ -280,6 +355,7 @@ static void rig_stream(rd_daemon *d, rd_stream *s)
 	}
 	s->tgt_gen = ++d->gen_counter;
 	s->rebuilds++;
+	apply_anchors(s);
 	rd_log(RD_LOG_INFO, "stream %s: %d joints, profile %s -> %d target joints, %d points", s->name,
 	       s->src.njoints, s->profile, s->rig.tgt.njoints, s->rig.np);
 	rd_subs_stream_changed(d, s);
@@ -299,6 +375,9 @@ static void forget_frames(rd_stream *s)
 	rtw_asm_reset(&s->fasm);
 	s->have_seq = 0;
 	s->pending = 0;
+	s->input = RD_INPUT_NONE;
+	s->d_valid = s->d_open = 0;
+	s->d_have = 0;
 	if (s->rigged)
 		rt_retargeter_reset(&s->rt);
 }
@@ -411,33 +490,85 @@ static rd_stream *stream_create(rd_daemon *d, const char *name, int64_t now)
 	return s;
 }
 
-/* A complete announcement a (for stream s, which may be new): a new
- * session or a new skeleton resets the stream (PROTOCOL.md section 2). */
-static void apply_announce(rd_daemon *d, rd_stream *s, const rtw_asm *a)
+/* What an announcement says, whoever made it: a UDP Announce or a local
+ * source (rd_stream_local). */
+typedef struct stream_ann {
+	uint64_t session;
+	uint32_t hash;
+	int units, up;
+	float frame_time;
+	int has_layout;
+	int nanchors;
+	double anchors[RTW_MAX_ANCHORS][3];
+} stream_ann;
+
+/* A complete announcement for stream s (which may be new): a new session
+ * or a new skeleton resets the stream (PROTOCOL.md section 2); a repeat
+ * changes nothing but the anchors. Returns 1 when the skeleton is to be
+ * (re)built: the caller then fills s->src and the announced-joint maps and
+ * calls rig_stream. */
+static int announce(rd_stream *s, const stream_ann *an)
 {
-	uint32_t h = a->skeleton_hash;
 	int is_new = s->ann_njoints == 0;
-	if (!is_new && h == s->src_hash && a->session == s->session)
-		return; /* a repeat */
-	if (!is_new && a->session != s->session) {
+	int anchors_changed = take_anchors(s, an->nanchors, an->anchors);
+	if (!is_new && an->hash == s->src_hash && an->session == s->session) {
+		if (anchors_changed) {
+			rd_log(RD_LOG_NOTICE, "stream %s: anchors changed (%d)", s->name,
+			       s->nanchors);
+			apply_anchors(s);
+		}
+		return 0; /* a repeat */
+	}
+	if (!is_new && an->session != s->session) {
 		retire_session(s);
 		s->sessions++;
 		rd_log(RD_LOG_NOTICE, "stream %s: new sender session %016llx (was %016llx): reset",
-		       s->name, (unsigned long long)a->session, (unsigned long long)s->session);
+		       s->name, (unsigned long long)an->session, (unsigned long long)s->session);
 	}
-	s->session = a->session;
+	s->session = an->session;
 	forget_frames(s);
-	int up_z = a->up == RETARGETD__V1__UP_AXIS__UP_Z;
-	if (!is_new && h == s->src_hash && s->frame_time == a->frame_time && s->units == a->units &&
-	    s->up_z == up_z && s->has_layout == a->has_layout && s->rigged)
-		return; /* same skeleton, new session: the rig stays, the warm start goes */
-	s->src_hash = h;
-	s->units = a->units;
-	s->up = a->up;
+	int up_z = an->up == RETARGETD__V1__UP_AXIS__UP_Z;
+	if (!is_new && an->hash == s->src_hash && s->frame_time == an->frame_time &&
+	    s->units == an->units && s->up_z == up_z && s->has_layout == an->has_layout &&
+	    s->rigged) {
+		/* same skeleton, new session: the rig stays, the warm start goes */
+		apply_anchors(s);
+		return 0;
+	}
+	s->src_hash = an->hash;
+	s->units = an->units;
+	s->up = an->up;
 	s->up_z = up_z;
-	s->frame_time = a->frame_time;
+	s->frame_time = an->frame_time;
+	s->has_layout = an->has_layout;
+	return 1;
+}
+
+static void anchors_of(stream_ann *an, int n, const float (*a)[3])
+{
+	an->nanchors = n;
+	for (int k = 0; k < n; k++)
+		for (int i = 0; i < 3; i++)
+			an->anchors[k][i] = a[k][i];
+}
+
+/* A complete UDP announcement a for stream s. */
+static void apply_announce(rd_daemon *d, rd_stream *s, const rtw_asm *a)
+{
+	stream_ann an = {
+		.session = a->session,
+		.hash = a->skeleton_hash,
+		.units = a->units,
+		.up = a->up,
+		.frame_time = a->frame_time,
+		.has_layout = a->has_layout,
+	};
+	anchors_of(&an, a->nanchors, (const float(*)[3])a->anchors);
+	s->local = 0; /* a UDP sender's from now on */
+	if (announce(s, &an)) {
 	skeleton_from(s, a);
 	rig_stream(d, s);
+}
 }
 
 /* Reassembly of announcements for streams not known yet: a small pool,
@@ -475,6 +606,13 @@ void rd_stream_on_announce(rd_daemon *d, const rtw_packet *p, const struct socka
 	const Retargetd__V1__Announce *an = p->announce;
 	char ab[80];
 	rd_stream *s = rd_stream_find(d, an->stream);
+	if (s && s->local && s->attached) {
+		d->bad[RD_BAD_ANNOUNCE]++;
+		rd_log_rl(&d->rl_stream, RD_LOG_WARNING,
+			  "stream %s: announcement from %s refused: a local device feeds it",
+			  an->stream, rd_addr_str(from, flen, ab, sizeof ab));
+		return;
+	}
 	rtw_asm *a = s ? &s->ann : pool_asm(d, an->stream, rx_ns);
 	if (s) {
 		/* no stale-session check here: if two senders use one name,
@@ -488,7 +626,23 @@ void rd_stream_on_announce(rd_daemon *d, const rtw_packet *p, const struct socka
 	case RTW_ASM_PARTIAL:
 		return;
 	case RTW_ASM_DUPLICATE:
-		return; /* the periodic repeat of what is in place */
+		/* the periodic repeat of what is in place: only its anchors
+		 * may have moved */
+		if (s && an->session == s->session && an->skeleton_hash == s->src_hash &&
+		    s->ann_njoints) {
+			stream_ann sa;
+			float f[RTW_MAX_ANCHORS][3];
+			int n = (int)(an->n_anchors / 3);
+			for (int k = 0; k < 3 * n; k++)
+				f[k / 3][k % 3] = an->anchors[k];
+			anchors_of(&sa, n, (const float(*)[3])f);
+			if (take_anchors(s, sa.nanchors, (const double(*)[3])sa.anchors)) {
+				rd_log(RD_LOG_NOTICE, "stream %s: anchors changed (%d)", s->name,
+				       s->nanchors);
+				apply_anchors(s);
+			}
+		}
+		return;
 	case RTW_ASM_COMPLETE:
 		break;
 	default:
@@ -589,6 +743,7 @@ void rd_stream_on_frame(rd_daemon *d, const rtw_packet *p, const struct sockaddr
 		/* a restarted sender, or a new skeleton, whose announcement
 		 * has not come (yet): frames wait for it (PROTOCOL.md 2) */
 		drop(d, s, RD_DROP_NOT_ANNOUNCED);
+		if (!(s->local && s->attached)) /* whose name a device holds */
 		request_announce(d, s->name, from, flen, rx_ns, dlen);
 		return;
 	}
@@ -599,6 +754,10 @@ void rd_stream_on_frame(rd_daemon *d, const rtw_packet *p, const struct sockaddr
 	}
 	if (!s->rigged) {
 		drop(d, s, RD_DROP_NO_RIG);
+		return;
+	}
+	if (s->input == RD_INPUT_DISTANCES) {
+		drop(d, s, RD_DROP_INPUT);
 		return;
 	}
 	if (s->have_seq && f->sequence <= s->last_seq) {
@@ -623,6 +782,7 @@ void rd_stream_on_frame(rd_daemon *d, const rtw_packet *p, const struct sockaddr
 	default: drop(d, s, RD_DROP_JOINTS); return;
 	}
 	/* accepted */
+	s->input = RD_INPUT_POSITIONS;
 	if (s->have_seq && f->sequence > s->last_seq + 1)
 		s->lost += f->sequence - s->last_seq - 1;
 	s->have_seq = 1;
@@ -639,6 +799,348 @@ void rd_stream_on_frame(rd_daemon *d, const rtw_packet *p, const struct sockaddr
 	memcpy(s->p_pos, s->fasm.pos, sizeof(float[3]) * (size_t)s->ann_njoints);
 }
 
+/* ---------------------------------------------------------- distances */
+
+/* Whether a part (a local source: a batch) of distance frame seq is taken:
+ * RD_DROP_COUNT_ if so, else why not. parts 0: a local source. */
+static rd_drop dist_check(const rd_stream *s, uint64_t seq, uint32_t part, uint32_t parts)
+{
+	if (s->input == RD_INPUT_POSITIONS)
+		return RD_DROP_INPUT;
+	if (s->have_seq && seq < s->last_seq)
+		return RD_DROP_LATE;
+	if (!s->d_valid || seq > s->d_seq)
+		return RD_DROP_COUNT_; /* a new frame */
+	if (seq < s->d_seq)
+		return RD_DROP_LATE;
+	/* the frame in progress, or the last one */
+	if (parts && (s->d_have >> part & 1))
+		return RD_DROP_DUPLICATE;
+	if (!s->d_open)
+		return RD_DROP_LATE; /* that frame was solved without it */
+	if (parts != s->d_parts)
+		return RD_DROP_PARTS;
+	return RD_DROP_COUNT_;
+}
+
+/* The frame in progress is complete (partial: a newer frame began before
+ * all its parts came): into the mailbox, received at rx_ns (when the
+ * daemon knew it complete). */
+static void dist_complete(rd_stream *s, int64_t rx_ns, int partial)
+{
+	s->d_open = 0;
+	s->have_seq = 1;
+	s->last_seq = s->d_seq;
+	s->frames_in++;
+	s->dist_partial += (uint64_t)partial;
+	if (s->pending)
+		s->drops[RD_DROP_OVERRUN]++;
+	s->pending = 1;
+	s->p_seq = s->d_seq;
+	s->p_capture_ns = s->d_capture_ns;
+	s->p_rx_ns = rx_ns;
+}
+
+/* Take in a checked part of distance frame seq (s->d_buf[0..n), wearer
+ * joints): the retargeter holds the values from now on; frames go to the
+ * mailbox as they complete. 0, or RT_ERR_INVALID when the retargeter
+ * refused the batch (counted, logged; nothing of it is taken in). */
+static int dist_take(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t capture_ns, int64_t rx_ns,
+		     int n, uint32_t part, uint32_t parts, int end, rt_err *err)
+{
+	/* kernel receive stamps may step back a little between batches:
+	 * the retargeter's clock must not */
+	int64_t t = rx_ns > s->d_clock ? rx_ns : s->d_clock;
+	if (rt_retarget_dist_update(&s->rt, s->d_buf, n, t, err)) {
+		s->drops[RD_DROP_DIST_REFUSED]++;
+		rd_log_rl(&d->rl_stream, RD_LOG_WARNING,
+			  "stream %s: distances of frame %llu refused: %s", s->name,
+			  (unsigned long long)seq, err->msg);
+		return RT_ERR_INVALID;
+	}
+	s->d_clock = t;
+	s->input = RD_INPUT_DISTANCES;
+	s->dist_parts++;
+	s->dist_pairs += (uint64_t)n;
+	if (!s->d_valid || seq != s->d_seq) {
+		if (s->d_open)
+			dist_complete(s, t, 1);
+		if (s->have_seq && seq > s->last_seq + 1)
+			s->lost += seq - s->last_seq - 1;
+		s->d_valid = s->d_open = 1;
+		s->d_seq = seq;
+		s->d_parts = parts;
+		s->d_have = 0;
+		s->d_capture_ns = capture_ns;
+	}
+	if (parts)
+		s->d_have |= 1ull << part;
+	uint64_t all = parts >= 64 ? ~0ull : (1ull << parts) - 1;
+	if (parts ? s->d_have == all : end)
+		dist_complete(s, t, 0);
+	return 0;
+}
+
+void rd_stream_on_distances(rd_daemon *d, const rtw_packet *p, const struct sockaddr_storage *from,
+			    socklen_t flen, int64_t rx_ns, size_t dlen)
+{
+	const Retargetd__V1__DistanceFrame *f = p->distances;
+	rd_stream *s = rd_stream_find(d, f->stream);
+	if (!s) {
+		d->bad[RD_BAD_UNANNOUNCED]++;
+		rd_log_rl(&d->rl_stream, RD_LOG_NOTICE,
+			  "distances of unannounced stream %s: asking its sender to announce",
+			  f->stream);
+		request_announce(d, f->stream, from, flen, rx_ns, dlen);
+		return;
+	}
+	s->datagrams++;
+	if (f->session != s->session && old_session(s, f->session)) {
+		drop(d, s, RD_DROP_STALE_SESSION);
+		return;
+	}
+	if (f->session != s->session || f->skeleton_hash != s->src_hash) {
+		drop(d, s, RD_DROP_NOT_ANNOUNCED);
+		if (!(s->local && s->attached))
+			request_announce(d, s->name, from, flen, rx_ns, dlen);
+		return;
+	}
+	s->last_rx_ns = rx_ns;
+	if (!s->rigged) {
+		drop(d, s, RD_DROP_NO_RIG);
+		return;
+	}
+	rd_drop why = dist_check(s, f->sequence, f->part, f->parts);
+	if (why != RD_DROP_COUNT_) {
+		if (why >= RD_DROP_STALE_SESSION)
+			drop(d, s, why);
+		else
+			s->drops[why]++;
+		return;
+	}
+	/* announced joints -> wearer joints (rtw_decode checked the ranges
+	 * that need no announcement) */
+	const int n = (int)f->n_node_a;
+	for (int i = 0; i < n; i++) {
+		uint32_t a = f->node_a[i], b = f->node_b[i];
+		int ja = a < (uint32_t)s->ann_njoints ? s->ann_joint[a] : -1, jb;
+		if (b >= RTW_ANCHOR_NODE)
+			jb = RT_ANCHOR_NODE((int)(b - RTW_ANCHOR_NODE));
+		else if (b < (uint32_t)s->ann_njoints && s->ann_joint[b] >= 0)
+			jb = s->ann_joint[b];
+		else
+			ja = -1;
+		if (ja < 0) {
+			uint32_t bad = a < (uint32_t)s->ann_njoints && s->ann_joint[a] >= 0 ? b : a;
+			s->drops[RD_DROP_DIST_NODE]++;
+			rd_log_rl(
+			    &d->rl_stream, RD_LOG_WARNING,
+				"stream %s: distances of frame %llu dropped: pair %d: node %u is %s",
+			    s->name, (unsigned long long)f->sequence, i, bad,
+			    bad < (uint32_t)s->ann_njoints ? "an End Site joint"
+							   : "not an announced joint");
+			return;
+		}
+		s->d_buf[i].a = ja;
+		s->d_buf[i].b = jb;
+		s->d_buf[i].d = length_in(s, f->distance[i]);
+		s->d_buf[i].conf = f->confidence[i];
+	}
+	rt_err err;
+	if (dist_take(d, s, f->sequence, f->capture_ns, rx_ns, n, f->part, f->parts, 0, &err))
+		return;
+	s->peer = *from;
+	s->peerlen = flen;
+}
+
+/* ------------------------------------------------------- local streams */
+
+/* The skeleton of a local source: the wearer as given (End Sites as its
+ * joints' has_end), Y up; its channel layout if it has one. */
+static void skeleton_local(rd_stream *s, const rt_skeleton *w)
+{
+	s->src = *w;
+	if (s->up_z)
+		rd_skel_to_yup(&s->src);
+	if (s->src.nchannels <= 0)
+		rd_skel_layout(&s->src);
+	s->ann_njoints = w->njoints;
+	for (int j = 0; j < w->njoints; j++) {
+		s->ann_joint[j] = j;
+		s->ann_end[j] = -1;
+	}
+}
+
+/* What a UDP sender would announce for the skeleton (joints, then an
+ * "<name>_end" joint per End Site: PROTOCOL.md "End Sites"), hashed: the
+ * identity of a local source's skeleton. */
+static uint32_t local_hash(const rt_skeleton *w)
+{
+	static char names[2 * RT_MAX_JOINTS][RT_NAME_LEN + 8];
+	const char *np[2 * RT_MAX_JOINTS];
+	int par[2 * RT_MAX_JOINTS], n = 0;
+	float off[2 * RT_MAX_JOINTS][3];
+	for (int pass = 0; pass < 2; pass++)
+		for (int j = 0; j < w->njoints; j++) {
+			const rt_joint *J = &w->joints[j];
+			if (pass && !J->has_end)
+				continue;
+			snprintf(names[n], sizeof names[n], pass ? "%s_end" : "%s", J->name);
+			np[n] = names[n];
+			par[n] = pass ? j : J->parent;
+			for (int i = 0; i < 3; i++)
+				off[n][i] = (float)(pass ? J->end_offset[i] : J->offset[i]);
+			n++;
+		}
+	return rtw_skeleton_hash(n, np, par, (const float(*)[3])off);
+}
+
+static int local_check(const char *name, const rt_skeleton *w, int units, int nanchors,
+		       const double (*anchors)[3], rt_err *err)
+{
+	if (!name || !rtw_name_valid(name))
+		return rt_err_set(err, RT_ERR_INVALID,
+				  "local stream name '%.80s' is not 1..%d bytes without control "
+				  "characters",
+				  name ? name : "(null)", RTW_MAX_NAME);
+	if (!w || w->njoints < 1 || w->njoints > RTW_MAX_JOINTS)
+		return rt_err_set(err, RT_ERR_INVALID, "stream %s: a wearer of %d joints (1..%d)",
+				  name, w ? w->njoints : 0, RTW_MAX_JOINTS);
+	for (int j = 0; j < w->njoints; j++) {
+		const rt_joint *J = &w->joints[j];
+		if (!rtw_name_valid(J->name))
+			return rt_err_set(
+			    err, RT_ERR_INVALID,
+				"stream %s: joint %d: name not 1..%d bytes without control "
+				"characters",
+			    name, j, RTW_MAX_NAME);
+		for (int k = 0; k < j; k++)
+			if (!strcmp(w->joints[k].name, J->name))
+				return rt_err_set(err, RT_ERR_INVALID,
+						  "stream %s: joints %d and %d are both named %s",
+						  name, k, j, J->name);
+		if (j == 0 ? J->parent != -1 : J->parent < 0 || J->parent >= j)
+			return rt_err_set(err, RT_ERR_INVALID,
+					  "stream %s: joint %s: parent %d is not before it", name,
+					  J->name, J->parent);
+		for (int i = 0; i < 3; i++)
+			if (!isfinite(J->offset[i]) || (J->has_end && !isfinite(J->end_offset[i])))
+				return rt_err_set(err, RT_ERR_INVALID,
+						  "stream %s: joint %s: offset not finite", name,
+						  J->name);
+	}
+	if (units < RETARGETD__V1__UNITS__UNITS_METRES || units > RETARGETD__V1__UNITS__UNITS_CMU)
+		return rt_err_set(err, RT_ERR_INVALID, "stream %s: unknown units %d", name, units);
+	if (nanchors < 0 || nanchors > RTW_MAX_ANCHORS || (nanchors && !anchors))
+		return rt_err_set(err, RT_ERR_INVALID, "stream %s: %d anchors (0..%d)", name,
+				  nanchors, RTW_MAX_ANCHORS);
+	for (int k = 0; k < nanchors; k++)
+		for (int i = 0; i < 3; i++)
+			if (!isfinite(anchors[k][i]))
+				return rt_err_set(err, RT_ERR_INVALID,
+						  "stream %s: anchor %d: not finite", name, k);
+	return 0;
+}
+
+rd_stream *rd_stream_local(rd_daemon *d, const char *name, uint64_t session,
+			   const rt_skeleton *wearer, int units, int up_z, int nanchors,
+			   const double (*anchors)[3], rt_err *err)
+{
+	if (local_check(name, wearer, units, nanchors, anchors, err))
+		return NULL;
+	int64_t now = rt_now_ns();
+	rd_stream *s = rd_stream_find(d, name);
+	if (!s) {
+		s = stream_create(d, name, now);
+		if (!s) {
+			d->bad[RD_BAD_STREAMS_FULL]++;
+			rt_err_set(err, RT_ERR_LIMIT, "stream %s refused: max_streams (%d) reached",
+				   name, d->max_streams);
+			return NULL;
+		}
+		rd_log(RD_LOG_INFO, "stream %s announced by a local source (session %016llx)",
+		       s->name, (unsigned long long)session);
+	} else if (!s->local) {
+		rd_log(RD_LOG_NOTICE, "stream %s: now fed by a local source (session %016llx)",
+		       s->name, (unsigned long long)session);
+	}
+	if (!s->local || !s->attached) {
+		/* a UDP stream's last announcement must not count as a repeat
+		 * when a sender takes the name back */
+		rtw_asm_reset(&s->ann);
+		memset(&s->peer, 0, sizeof s->peer);
+		s->peerlen = 0;
+	}
+	s->local = 1;
+	s->attached = 1;
+	s->last_rx_ns = now;
+	s->announces++;
+	stream_ann an = {
+		.session = session,
+		.hash = local_hash(wearer),
+		.units = units,
+		.up = up_z ? RETARGETD__V1__UP_AXIS__UP_Z : RETARGETD__V1__UP_AXIS__UP_Y,
+		.has_layout = wearer->nchannels > 0,
+		.nanchors = nanchors,
+	};
+	for (int k = 0; k < nanchors; k++)
+		memcpy(an.anchors[k], anchors[k], sizeof an.anchors[k]);
+	if (announce(s, &an)) {
+		skeleton_local(s, wearer);
+		rig_stream(d, s);
+	}
+	return s;
+}
+
+int rd_stream_local_distances(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t capture_ns,
+			      int64_t rx_ns, const rt_dist_meas *m, int n, int end_of_frame,
+			      rt_err *err)
+{
+	if (!s->local || !s->attached)
+		return rt_err_set(err, RT_ERR_INVALID, "stream %s: no local source attached",
+				  s->name);
+	s->last_rx_ns = rx_ns;
+	if (!s->rigged) {
+		s->drops[RD_DROP_NO_RIG]++;
+		return rt_err_set(err, RT_ERR_INVALID, "stream %s: not retargeted: %s", s->name,
+				  s->rig_error);
+	}
+	if (n < 0 || n > RTW_MAX_DIST_PAIRS || (n && !m)) {
+		s->drops[RD_DROP_DIST_REFUSED]++;
+		return rt_err_set(err, RT_ERR_LIMIT, "stream %s: %d measurements (0..%d a batch)",
+				  s->name, n, RTW_MAX_DIST_PAIRS);
+	}
+	rd_drop why = dist_check(s, seq, 0, 0);
+	if (why != RD_DROP_COUNT_) {
+		s->drops[why]++;
+		return rt_err_set(err, RT_ERR_INVALID, "stream %s: frame %llu dropped: %s", s->name,
+				  (unsigned long long)seq, rd_drop_name(why));
+	}
+	for (int i = 0; i < n; i++) {
+		s->d_buf[i] = m[i];
+		s->d_buf[i].d = length_in(s, m[i].d);
+	}
+	return dist_take(d, s, seq, capture_ns, rx_ns, n, 0, 0, end_of_frame, err);
+}
+
+void rd_stream_local_gone(rd_daemon *d, rd_stream *s)
+{
+	(void)d;
+	if (!s || !s->local || !s->attached)
+		return;
+	s->attached = 0;
+	s->sources_gone++;
+	if (s->d_open) {
+		s->d_open = 0;
+		s->drops[RD_DROP_INCOMPLETE]++;
+	}
+	/* retired stream_timeout_ms from now unless the source comes back,
+	 * as a UDP stream whose sender stopped announcing */
+	s->last_rx_ns = rt_now_ns();
+	rd_log(RD_LOG_NOTICE, "stream %s: its local source went away (kept until retired)",
+	       s->name);
+}
+
 /* ------------------------------------------------------------- solving */
 
 /* q <- c* q c with c the Y-up -> Z-up change of axes: a rotation the
@@ -652,14 +1154,14 @@ static void quat_from_yup(double q[4])
 	rt_qmul(q, t, c);
 }
 
-static void solve(rd_daemon *d, rd_stream *s)
+/* The mailbox's positions as the retargeter takes them: by skeleton
+ * joint and End Site, Y up. */
+static void positions_in(rd_stream *s)
 {
 	const int na = s->ann_njoints;
-	s->pending = 0;
 	for (int a = 0; a < na; a++) {
 		double v[3] = {s->p_pos[a][0], s->p_pos[a][1], s->p_pos[a][2]};
-		if (s->up_z)
-			rd_to_yup(v);
+		point_in(s, v);
 		if (s->ann_joint[a] >= 0)
 			memcpy(s->in_pos[s->ann_joint[a]], v, sizeof v);
 		else
@@ -668,6 +1170,11 @@ static void solve(rd_daemon *d, rd_stream *s)
 	for (int j = 0; j < s->src.njoints; j++)
 		if (!s->src.joints[j].has_end)
 			memcpy(s->in_end[j], s->in_pos[j], sizeof s->in_end[j]);
+}
+
+static void solve(rd_daemon *d, rd_stream *s)
+{
+	s->pending = 0;
 	/* what is left of the budget, counted from the kernel's receive
 	 * time; a little floor so a frame that is already late still gets
 	 * an iteration or two rather than "no deadline" (budget 0) */
@@ -675,8 +1182,17 @@ static void solve(rd_daemon *d, rd_stream *s)
 	double left = d->cfg.budget_ms - (double)(now - s->p_rx_ns) * 1e-6;
 	s->rt.opt.budget_ms = left > 0.05 ? left : 0.05;
 	rt_frame_stats st;
-	if (rt_retarget_pose(&s->rt, (const double(*)[3])s->in_pos, (const double(*)[3])s->in_end,
-			     NULL, s->tgt_frame, &st)) {
+	memset(&st, 0, sizeof st); /* the distance figures stay 0 for positions */
+	int rc;
+	if (s->input == RD_INPUT_DISTANCES) {
+		/* from the measurements held at the frame's receive time */
+		rc = rt_retarget_dist_solve(&s->rt, s->p_rx_ns, s->tgt_frame, &st);
+	} else {
+		positions_in(s);
+		rc = rt_retarget_pose(&s->rt, (const double(*)[3])s->in_pos,
+				      (const double(*)[3])s->in_end, NULL, s->tgt_frame, &st);
+	}
+	if (rc) {
 		drop(d, s, RD_DROP_SOLVE);
 		return;
 	}
@@ -744,7 +1260,8 @@ void rd_streams_tick(rd_daemon *d, int64_t now)
 	const int64_t to = (int64_t)d->cfg.stream_timeout_ms * 1000000;
 	for (int i = 0; i < d->max_streams; i++) {
 		rd_stream *s = d->streams[i];
-		if (!s || now - s->last_rx_ns < to)
+		/* an attached local source is a sender that keeps announcing */
+		if (!s || (s->local && s->attached) || now - s->last_rx_ns < to)
 			continue;
 		rd_log(RD_LOG_NOTICE, "stream %s: silent for %d ms, retired (%llu frames in, %llu out)",
 		       s->name, d->cfg.stream_timeout_ms, (unsigned long long)s->frames_in,
@@ -769,8 +1286,10 @@ void rd_streams_reprofile(rd_daemon *d)
 		const rd_profile *prof = rd_profiles_find(&d->profiles, def->name);
 		uint64_t fp = prof ? prof->fingerprint : 0;
 		if (!strcmp(def->name, s->profile) && fp == s->profile_fp) {
-			if (s->rigged)
+			if (s->rigged) {
 				s->rt.opt.budget_ms = d->cfg.budget_ms;
+				s->rt.opt.hold_ms = d->cfg.hold_ms;
+			}
 			continue;
 		}
 		rd_log(RD_LOG_NOTICE, "stream %s: profile %s changed: new target", s->name, def->name);

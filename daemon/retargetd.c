@@ -2,7 +2,7 @@
  *
  *   retargetd [--config FILE] [--listen HOST:PORT] [--control PATH]
  *             [--target TGT.bvh [--map MAP]] [--scale NAME=F]...
- *             [--budget-ms X] [--max-subscribers N] [--log-level L]
+ *             [--budget-ms X] [--hold-ms X] [--max-subscribers N] [--log-level L]
  *             [--busy-poll-us N] [--cpu-affinity LIST] [--sched-fifo PRIO]
  *             [--mlockall]
  *
@@ -25,10 +25,11 @@
 static const char usage_text[] =
 	"Usage: retargetd [options]\n"
 	"\n"
-	"Receive live streams of joint positions over UDP, retarget every frame onto\n"
-	"its profile's target skeleton within a time budget, and publish the poses to\n"
-	"subscribers (see proto/PROTOCOL.md). Runs on embedded defaults without a\n"
-	"config file: UDP 127.0.0.1:7650, every stream onto the sender's own skeleton.\n"
+	"Receive live streams of joint positions (or of measured distances) over UDP,\n"
+	"retarget every frame onto its profile's target skeleton within a time budget,\n"
+	"and publish the poses to subscribers (see proto/PROTOCOL.md). Runs on embedded\n"
+	"defaults without a config file: UDP 127.0.0.1:7650, every stream onto the\n"
+	"sender's own skeleton.\n"
 	"\n"
 	"  -c, --config FILE      INI configuration (default " RD_DEFAULT_CONFIG ";\n"
 	"                         a missing default file means the embedded defaults)\n"
@@ -44,6 +45,8 @@ static const char usage_text[] =
 	"                         repeatable, applied in order\n"
 	"Limits:\n"
 	"      --budget-ms X      receive-to-publish budget per frame (default 5)\n"
+	"      --hold-ms X        distance streams: a measured pair missing from a\n"
+	"                         frame keeps its last value this long (default 100)\n"
 	"      --max-subscribers N  (default 64)\n"
 	"      --log-level L      error, warning, notice, info (default), debug\n"
 	"      --busy-poll-us N   after each event, poll for N microseconds before\n"
@@ -75,7 +78,8 @@ static int bad(const char *fmt, const char *a)
 
 static int parse_args(int argc, char **argv, rd_cli *c)
 {
-	enum { O_CONTROL = 256, O_BUDGET, O_MAXSUB, O_LOGLEVEL, O_BUSY, O_CPUS, O_FIFO, O_MLOCK };
+	enum { O_CONTROL = 256, O_BUDGET, O_MAXSUB, O_LOGLEVEL, O_BUSY, O_CPUS, O_FIFO, O_MLOCK,
+	       O_HOLD };
 	static const struct option lo[] = {
 		{"config", required_argument, 0, 'c'},
 		{"listen", required_argument, 0, 'l'},
@@ -84,6 +88,7 @@ static int parse_args(int argc, char **argv, rd_cli *c)
 		{"map", required_argument, 0, 'm'},
 		{"scale", required_argument, 0, 's'},
 		{"budget-ms", required_argument, 0, O_BUDGET},
+		{"hold-ms", required_argument, 0, O_HOLD},
 		{"max-subscribers", required_argument, 0, O_MAXSUB},
 		{"log-level", required_argument, 0, O_LOGLEVEL},
 		{"busy-poll-us", required_argument, 0, O_BUSY},
@@ -116,6 +121,15 @@ static int parse_args(int argc, char **argv, rd_cli *c)
 			if (!*optarg || *e || errno || !isfinite(v) || v < 0.05 || v > 1000)
 				return bad("--budget-ms: '%s' is not a number in 0.05..1000", optarg);
 			c->budget_ms = v;
+			break;
+		}
+		case O_HOLD: {
+			char *e;
+			errno = 0;
+			double v = strtod(optarg, &e);
+			if (!*optarg || *e || errno || !isfinite(v) || v < 0 || v > 10000)
+				return bad("--hold-ms: '%s' is not a number in 0..10000", optarg);
+			c->hold_ms = v;
 			break;
 		}
 		case O_MAXSUB: {

@@ -18,3 +18,10 @@ add_library(rtwire STATIC ${RT_PB_C} ${RTW_SOURCES})
 target_include_directories(rtwire PUBLIC ${CMAKE_CURRENT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR})
 target_link_libraries(rtwire PUBLIC PkgConfig::PROTOBUF_C m)
 set_target_properties(rtwire PROPERTIES POSITION_INDEPENDENT_CODE ON)
+
+# The HID sensor report format (HID.md): descriptor, pack and parse of every
+# report, as the static library rthid. It depends on nothing but libc: the
+# daemon and the device emulators of the kernel-device tests both link it.
+add_library(rthid STATIC ${CMAKE_CURRENT_SOURCE_DIR}/rt_hid.c)
+target_include_directories(rthid PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(rthid PROPERTIES POSITION_INDEPENDENT_CODE ON)

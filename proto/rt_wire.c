@@ -167,7 +167,9 @@ static rtw_reject check_announce(const Retargetd__V1__Announce *m)
 			 m->rotation_order, m->n_has_position);
 	if (r)
 		return r;
-	if (!isfinite(m->frame_time))
+	if (m->n_anchors % 3 || m->n_anchors > 3 * RTW_MAX_ANCHORS)
+		return RTW_REJ_RANGE;
+	if (!isfinite(m->frame_time) || !finite_all(m->anchors, m->n_anchors))
 		return RTW_REJ_NONFINITE;
 	if (m->frame_time < 0)
 		return RTW_REJ_RANGE;
@@ -203,6 +205,40 @@ static rtw_reject check_frame(const Retargetd__V1__Frame *m)
 	if ((r = check_range(m->njoints, m->first, m->n_positions / 3)))
 		return r;
 	return finite_all(m->positions, m->n_positions) ? RTW_OK : RTW_REJ_NONFINITE;
+}
+
+static int node_valid(uint32_t b)
+{
+	return b < RTW_MAX_JOINTS ||
+	       (b >= RTW_ANCHOR_NODE && b < RTW_ANCHOR_NODE + RTW_MAX_ANCHORS);
+}
+
+/* One part of a distance frame: what can be checked without the
+ * announcement (rt_wire.h). */
+static rtw_reject check_distances(const Retargetd__V1__DistanceFrame *m)
+{
+	size_t n = m->n_node_a, i;
+	int nonfinite = 0;
+
+	if (!rtw_name_valid(m->stream))
+		return RTW_REJ_RANGE;
+	if (m->n_node_b != n || m->n_distance != n || m->n_confidence != n ||
+	    n > RTW_MAX_DIST_PAIRS)
+		return RTW_REJ_RANGE;
+	if (m->parts < 1 || m->parts > RTW_MAX_DIST_PARTS || m->part >= m->parts)
+		return RTW_REJ_RANGE;
+	for (i = 0; i < n; i++) {
+		float d = m->distance[i], c = m->confidence[i];
+		/* anchors are only ever node_b */
+		if (m->node_a[i] >= RTW_MAX_JOINTS || !node_valid(m->node_b[i]) ||
+		    m->node_a[i] == m->node_b[i])
+			return RTW_REJ_RANGE;
+		if (!isfinite(d) || !isfinite(c))
+			nonfinite = 1;
+		else if (d < 0 || c < 0 || c > 1)
+			return RTW_REJ_RANGE;
+	}
+	return nonfinite ? RTW_REJ_NONFINITE : RTW_OK;
 }
 
 static rtw_reject check_pose(const Retargetd__V1__Pose *m)
@@ -254,6 +290,7 @@ static rtw_reject check_packet(const rtw_packet *p, size_t len)
 	case RETARGETD__V1__PACKET__BODY_TARGET: return check_target(p->target);
 	case RETARGETD__V1__PACKET__BODY_POSE: return check_pose(p->pose);
 	case RETARGETD__V1__PACKET__BODY_ERROR: return RTW_OK;
+	case RETARGETD__V1__PACKET__BODY_DISTANCES: return check_distances(p->distances);
 	case RETARGETD__V1__PACKET__BODY__NOT_SET:
 	default: return RTW_REJ_EMPTY;
 	}
@@ -513,6 +550,68 @@ static size_t split_size(split_ctx *c, size_t s, size_t k)
 	return protobuf_c_message_get_packed_size(&c->pk.base);
 }
 
+/* A DistanceFrame, by pair range: every part independent (PROTOCOL.md
+ * "Distance streams"), numbered part / parts. */
+static void dist_range(Retargetd__V1__DistanceFrame *b, const Retargetd__V1__DistanceFrame *m,
+                       size_t s, size_t k)
+{
+	b->node_a = m->node_a + s;
+	b->node_b = m->node_b + s;
+	b->distance = m->distance + s;
+	b->confidence = m->confidence + s;
+	b->n_node_a = b->n_node_b = b->n_distance = b->n_confidence = k;
+}
+
+static int split_distances(const rtw_packet *whole, rtw_emit_fn emit, void *ctx)
+{
+	const Retargetd__V1__DistanceFrame *m = whole->distances;
+	uint8_t buf[RTW_MAX_DATAGRAM];
+	size_t start[RTW_MAX_DIST_PARTS + 1];
+	size_t n = m->n_node_a, s = 0, nparts = 0, i, len;
+	Retargetd__V1__DistanceFrame b = *m;
+	rtw_packet pk = *whole;
+	int rc;
+
+	if (m->n_node_b != n || m->n_distance != n || m->n_confidence != n ||
+	    n > RTW_MAX_DIST_PAIRS || m->part)
+		return -1;
+	pk.distances = &b;
+	/* while sizing, the largest values part and parts can take */
+	b.part = RTW_MAX_DIST_PARTS - 1;
+	b.parts = RTW_MAX_DIST_PARTS;
+	do {
+		size_t lo = n - s ? 1 : 0, hi = n - s;
+		if (nparts == RTW_MAX_DIST_PARTS)
+			return -1;
+		dist_range(&b, m, s, lo);
+		if (protobuf_c_message_get_packed_size(&pk.base) > RTW_MAX_DATAGRAM)
+			return -1;
+		while (lo < hi) {
+			size_t mid = lo + (hi - lo + 1) / 2;
+			dist_range(&b, m, s, mid);
+			if (protobuf_c_message_get_packed_size(&pk.base) <= RTW_MAX_DATAGRAM)
+				lo = mid;
+			else
+				hi = mid - 1;
+		}
+		start[nparts++] = s;
+		s += lo;
+	} while (s < n);
+	start[nparts] = n;
+
+	b.parts = (uint32_t)nparts;
+	for (i = 0; i < nparts; i++) {
+		b.part = (uint32_t)i;
+		dist_range(&b, m, start[i], start[i + 1] - start[i]);
+		len = rtw_encode(&pk, buf, sizeof buf);
+		if (!len)
+			return -1;
+		if ((rc = emit(ctx, buf, len)))
+			return rc;
+	}
+	return 0;
+}
+
 int rtw_split(const rtw_packet *whole, rtw_emit_fn emit, void *ctx)
 {
 	uint8_t buf[RTW_MAX_DATAGRAM];
@@ -521,6 +620,8 @@ int rtw_split(const rtw_packet *whole, rtw_emit_fn emit, void *ctx)
 	split_ctx c;
 	int rc;
 
+	if (whole->body_case == RETARGETD__V1__PACKET__BODY_DISTANCES)
+		return split_distances(whole, emit, ctx);
 	if (whole->body_case != RETARGETD__V1__PACKET__BODY_ANNOUNCE &&
 	    whole->body_case != RETARGETD__V1__PACKET__BODY_TARGET &&
 	    whole->body_case != RETARGETD__V1__PACKET__BODY_FRAME &&
@@ -765,12 +866,20 @@ static void store_scalars(rtw_asm *a, const rtw_packet *p)
 		}
 		break;
 	}
-	case RETARGETD__V1__PACKET__BODY_ANNOUNCE:
-		a->skeleton_hash = p->announce->skeleton_hash;
-		a->units = p->announce->units;
-		a->up = p->announce->up;
-		a->frame_time = p->announce->frame_time;
+	case RETARGETD__V1__PACKET__BODY_ANNOUNCE: {
+		const Retargetd__V1__Announce *m = p->announce;
+		size_t k;
+		a->skeleton_hash = m->skeleton_hash;
+		a->units = m->units;
+		a->up = m->up;
+		a->frame_time = m->frame_time;
+		a->nanchors = (int)(m->n_anchors / 3);
+		if (a->nanchors > RTW_MAX_ANCHORS)
+			a->nanchors = RTW_MAX_ANCHORS; /* (refused by rtw_decode) */
+		for (k = 0; k < 3 * (size_t)a->nanchors; k++)
+			a->anchors[k / 3][k % 3] = m->anchors[k];
 		break;
+	}
 	case RETARGETD__V1__PACKET__BODY_TARGET:
 		a->skeleton_hash = p->target->skeleton_hash;
 		a->units = p->target->units;

@@ -24,6 +24,11 @@
 #define RTW_SUBSCRIBE_MIN 64    /* a Subscribe datagram is at least this */
 #define RTW_MAX_SUB_STREAMS 32  /* stream names in one Subscribe */
 #define RTW_HEARTBEAT_MS 3000   /* default subscription expiry */
+/* Distance streams (PROTOCOL.md "Distance streams") */
+#define RTW_MAX_ANCHORS    16   /* room anchors per stream (RT_MAX_ANCHORS) */
+#define RTW_ANCHOR_NODE    1000 /* node id of anchor k: RTW_ANCHOR_NODE + k */
+#define RTW_MAX_DIST_PARTS 64   /* parts of one DistanceFrame */
+#define RTW_MAX_DIST_PAIRS 4096 /* pairs of one DistanceFrame, all parts */
 
 typedef Retargetd__V1__Packet rtw_packet;
 
@@ -65,7 +70,16 @@ rtw_reject rtw_decode(rtw_arena *a, const uint8_t *data, size_t len, rtw_packet 
  * has_position, has_end, end_offsets) are empty or one entry (3 floats)
  * per joint of the part; a Pose part carries rotations and/or positions
  * for the same joint range; a Subscribe names at most RTW_MAX_SUB_STREAMS
- * streams; a Cookie is non-zero. Every part carries at least one joint. */
+ * streams; a Cookie is non-zero. Every part carries at least one joint.
+ * An Announce's anchors are a multiple of 3 finite values, at most
+ * RTW_MAX_ANCHORS anchors. A DistanceFrame part: node_a, node_b, distance
+ * and confidence of equal length (0 .. RTW_MAX_DIST_PAIRS; a part may carry
+ * no pair: a frame in which nothing was measured), node_a a joint index
+ * (< RTW_MAX_JOINTS), node_b a joint index or an anchor (RTW_ANCHOR_NODE +
+ * k, k < RTW_MAX_ANCHORS) and not node_a, distances finite and >= 0
+ * (NaN / Inf: RTW_REJ_NONFINITE), confidences in [0, 1], 1 <= parts <=
+ * RTW_MAX_DIST_PARTS and part < parts. What needs the announcement (a node
+ * past the announced joints, an anchor not announced) is the daemon's. */
 
 /* 1 if s is a valid stream or joint name (see above). */
 int rtw_name_valid(const char *s);
@@ -94,6 +108,11 @@ typedef int (*rtw_emit_fn)(void *ctx, const uint8_t *dgram, size_t len);
  * its arrays, first = 0) into datagrams of at most RTW_MAX_DATAGRAM bytes
  * by joint range, greedily, and emit them in order. Works for Announce,
  * Frame, TargetSkeleton and Pose bodies (for a Pose, `parts` is filled in).
+ * A DistanceFrame (all its pairs, part = 0; parts is ignored) is split the
+ * same way by pair range, each part getting `part` and `parts`; one with no
+ * pair is one part, and one that needs more than RTW_MAX_DIST_PARTS parts
+ * or has arrays of different lengths or more than RTW_MAX_DIST_PAIRS pairs
+ * is -1. An Announce's anchors go into every part.
  * The template is not modified. Returns 0, the callback's non-zero value, or
  * -1 if a single joint does not fit a datagram. (Also -1 for a template that
  * is not a whole message: first != 0, njoints neither 0 nor the array
@@ -105,7 +124,8 @@ int rtw_split(const rtw_packet *whole, rtw_emit_fn emit, void *ctx);
 /* ----------------------------------------------------------- reassembly */
 
 /* Reassembles the parts of one message kind (frames, poses, announcements,
- * target skeletons) for one stream. Holds one message in progress: a part
+ * target skeletons) for one stream. (Not DistanceFrames: their parts are
+ * independent, see PROTOCOL.md "Distance streams".) Holds one message in progress: a part
  * of a newer (session, sequence) replaces it; a part of an older one is
  * refused (late). Announcements and target skeletons are keyed by their
  * skeleton hash instead of a sequence. */
@@ -144,6 +164,8 @@ typedef struct rtw_asm {
 	uint32_t iterations, flips_repaired;
 	float stress, solve_us;
 	int deadline_hit, converged;
+	int nanchors; /* Announce: anchors of the latest part */
+	float anchors[RTW_MAX_ANCHORS][3];
 } rtw_asm;
 
 typedef enum rtw_asm_result {

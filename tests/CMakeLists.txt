@@ -22,3 +22,5 @@ add_test(NAME retarget_cli
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli/test_retarget_cli.sh $<TARGET_FILE:retarget-tool> ${RT_TEST_DATA})
 add_subdirectory(integration)
 add_subdirectory(system)
+# Real kernel devices in a QEMU guest (uhid, USB gadgets): tests/vm/vm-run.sh.
+add_subdirectory(vm)

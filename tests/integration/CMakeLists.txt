@@ -19,8 +19,16 @@ add_executable(test_units test_units.c)
 target_link_libraries(test_units PRIVATE rdt retargetd-modules)
 add_test(NAME test_units COMMAND test_units)
 
+# streams fed from inside the daemon (rd_stream_local: sensor devices), a
+# daemon initialised and driven in-process
+add_executable(test_local test_local.c)
+target_link_libraries(test_local PRIVATE rdt retargetd-modules)
+add_test(NAME test_local COMMAND test_local ${CMAKE_SOURCE_DIR}/tests/data)
+set_tests_properties(test_local PROPERTIES TIMEOUT 60)
+
 rd_add_itest(test_e2e_wire)
 rd_add_itest(test_faults_wire)
+rd_add_itest(test_dist_wire)
 
 # The command-line clients end to end (test_cli.sh), with rdt-tool for the
 # comparisons, the fault proxy and the flood.
@@ -33,6 +41,12 @@ if(TARGET retarget-send AND TARGET retarget-sub AND TARGET retarget-tool)
             $<TARGET_FILE:retarget-sub> $<TARGET_FILE:retarget-tool> $<TARGET_FILE:rdt-tool>
             ${CMAKE_SOURCE_DIR}/tests/data)
   set_tests_properties(retargetd_cli PROPERTIES TIMEOUT 180)
+  # distance streams (retarget-send --distances) end to end
+  add_test(NAME retargetd_dist_cli
+    COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_dist_cli.sh
+            $<TARGET_FILE:retargetd> $<TARGET_FILE:retargetctl> $<TARGET_FILE:retarget-send>
+            $<TARGET_FILE:retarget-sub> $<TARGET_FILE:rdt-tool> ${CMAKE_SOURCE_DIR}/tests/data)
+  set_tests_properties(retargetd_dist_cli PROPERTIES TIMEOUT 180)
 endif()
 
 # No allocation per frame: the daemon under a malloc-counting LD_PRELOAD

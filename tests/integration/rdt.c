@@ -417,6 +417,8 @@ int rdt_sender_announce(rdt_sender *s)
 	a.rotation_order = ro;
 	a.n_has_position = (size_t)s->nann;
 	a.has_position = hp;
+	a.n_anchors = 3 * (size_t)s->nanchors;
+	a.anchors = &s->anchors[0][0];
 	rtw_packet p;
 	rtw_packet_init(&p);
 	p.body_case = RETARGETD__V1__PACKET__BODY_ANNOUNCE;
@@ -441,6 +443,61 @@ int rdt_sender_frame(rdt_sender *s, int f, uint64_t seq, int64_t capture_ns, rtw
 	p.body_case = RETARGETD__V1__PACKET__BODY_FRAME;
 	p.frame = &fr;
 	return rtw_split(&p, emit ? emit : emit_send, emit ? ctx : s);
+}
+
+int rdt_sender_distances(rdt_sender *s, uint64_t seq, int64_t capture_ns, const uint32_t *a,
+                         const uint32_t *b, const float *d, const float *c, int n, rtw_emit_fn emit,
+                         void *ctx)
+{
+	Retargetd__V1__DistanceFrame df = RETARGETD__V1__DISTANCE_FRAME__INIT;
+	df.stream = s->stream;
+	df.session = s->session;
+	df.sequence = seq;
+	df.capture_ns = capture_ns;
+	df.skeleton_hash = s->hash;
+	df.n_node_a = df.n_node_b = df.n_distance = df.n_confidence = (size_t)n;
+	df.node_a = (uint32_t *)a;
+	df.node_b = (uint32_t *)b;
+	df.distance = (float *)d;
+	df.confidence = (float *)c;
+	rtw_packet p;
+	rtw_packet_init(&p);
+	p.body_case = RETARGETD__V1__PACKET__BODY_DISTANCES;
+	p.distances = &df;
+	return rtw_split(&p, emit ? emit : emit_send, emit ? ctx : s);
+}
+
+int rdt_sender_suit(rdt_sender *s, const rt_suit *u, int f, double sigma, double dropout,
+                    rt_suit_rng *g, uint64_t seq, rtw_emit_fn emit, void *ctx)
+{
+	static rt_dist_meas m[RT_SUIT_MAX_MEAS];
+	static uint32_t a[RT_SUIT_MAX_MEAS], b[RT_SUIT_MAX_MEAS];
+	static float d[RT_SUIT_MAX_MEAS], c[RT_SUIT_MAX_MEAS];
+	static double pos[RT_MAX_JOINTS][3];
+	const rt_skeleton *k = &s->bvh.skel;
+	rt_skel_fk(k, s->bvh.motion + (size_t)f * (size_t)k->nchannels, pos, NULL, NULL);
+	int n = rt_suit_measure(u, (const double(*)[3])pos, sigma, dropout, g, m, RT_SUIT_MAX_MEAS);
+	for (int i = 0; i < n; i++) {
+		a[i] = (uint32_t)m[i].a;
+		b[i] = RT_IS_ANCHOR_NODE(m[i].b)
+		           ? RTW_ANCHOR_NODE + (uint32_t)RT_ANCHOR_INDEX(m[i].b)
+		           : (uint32_t)m[i].b;
+		d[i] = (float)m[i].d;
+		c[i] = (float)m[i].conf;
+	}
+	return rdt_sender_distances(s, seq, rdt_now_ns(), a, b, d, c, n, emit, ctx);
+}
+
+int rdt_sender_suit_anchors(rdt_sender *s, const rt_suit *u)
+{
+	s->nanchors = u->nanchors;
+	for (int k = 0; k < u->nanchors; k++) {
+		for (int i = 0; i < 3; i++)
+			s->anchors[k][i] = (float)u->anchor[k][i];
+		if (s->up_z) /* the suit's anchors are Y up */
+			zup(s->anchors[k]);
+	}
+	return rdt_sender_announce(s);
 }
 
 int rdt_sender_poll(rdt_sender *s)

@@ -24,6 +24,7 @@
 
 #include "rt_bvh.h"
 #include "rt_retarget.h"
+#include "rt_suit.h"
 #include "rt_wire.h"
 
 #define RDT_MAX_FRAMES 1024
@@ -95,6 +96,8 @@ typedef struct rdt_sender {
 	int up_z; /* announce Z up (rdt_sender_to_zup) */
 	float (*pos)[RTW_MAX_JOINTS][3]; /* per BVH frame, announced joints */
 	uint64_t datagrams, announce_requests;
+	int nanchors; /* announced with every Announce (distance streams) */
+	float anchors[RTW_MAX_ANCHORS][3];
 } rdt_sender;
 
 int rdt_sender_open(rdt_sender *s, const char *bvh, const char *stream, int port);
@@ -108,6 +111,20 @@ int rdt_sender_announce(rdt_sender *s);
 int rdt_sender_frame(rdt_sender *s, int f, uint64_t seq, int64_t capture_ns, rtw_emit_fn emit,
 		     void *ctx);
 int rdt_sender_send_raw(rdt_sender *s, const void *buf, size_t len);
+/* A distance frame of n pairs (node ids as announced: joint indices, or
+ * RTW_ANCHOR_NODE + k for anchor k in b), split by pair range; parts as
+ * rdt_sender_frame. */
+int rdt_sender_distances(rdt_sender *s, uint64_t seq, int64_t capture_ns, const uint32_t *a,
+                         const uint32_t *b, const float *d, const float *c, int n, rtw_emit_fn emit,
+                         void *ctx);
+/* What suit u measures on BVH frame f (rt_suit_measure: noise sigma in
+ * skeleton units, dropout), sent as distance frame seq. The suit is laid
+ * out on the BVH skeleton, whose joints are the first announced ones; its
+ * anchors must be the announced ones (rdt_sender_suit_anchors). */
+int rdt_sender_suit(rdt_sender *s, const rt_suit *u, int f, double sigma, double dropout,
+                    rt_suit_rng *g, uint64_t seq, rtw_emit_fn emit, void *ctx);
+/* Announce the suit's anchors from now on (and announce now). */
+int rdt_sender_suit_anchors(rdt_sender *s, const rt_suit *u); /* (in the stream's axes) */
 /* Read what the daemon sent the sender (AnnounceRequests: re-announce). */
 int rdt_sender_poll(rdt_sender *s);
 

@@ -15,6 +15,27 @@
  *   rdt-tool flood DAEMON_PORT SECONDS
  *       garbage datagrams from one socket: random bytes, oversized, wrong
  *       version, truncated packets, frames of unannounced streams
+ *   rdt-tool posecmp REF.jsonl GOT.jsonl M_PER_UNIT aligned|room TOL_M [FROM]
+ *       two retarget-sub JSON-line recordings of the same take (the same
+ *       target skeleton): for every sequence in both (from sequence FROM on,
+ *       default 0) the mean distance between their joint positions, in
+ *       metres (M_PER_UNIT: metres per stream unit), after the best rigid
+ *       motion of GOT's pose onto REF's (rotation without reflection, and
+ *       translation; "aligned") or as they are ("room"); prints the mean,
+ *       p95 and max over frames; exit 0 if the mean is at most TOL_M and at
+ *       least 90% of REF's frames from FROM on are in GOT
+ *   rdt-tool suitref SRC.bvh M_PER_UNIT SCALE NOISE_MM DROPOUT ANCHORS SEED OUT.jsonl
+ * [SOLVED.jsonl] what retargetd should publish for `retarget-send SRC --distances default
+ * --noise-mm NOISE_MM --dropout DROPOUT [--anchors ANCHORS]
+ *       --seed SEED` (ANCHORS "none" for no --anchors) into a daemon run with
+ *       --scale SCALE ("none": none): the same simulated measurements, as
+ *       the wire carries them (floats), retargeted in-process by the core
+ *       on the rig the daemon builds (the announced skeleton, legs from its
+ *       rest pose) at the take's frame times, without a deadline; the poses
+ *       as retarget-sub --jsonl writes them (sequence and positions only).
+ *       With SOLVED.jsonl (the daemon's poses) every frame's measurements
+ *       are taken in but only the frames solved there are solved, as the
+ *       daemon does when frames come faster than it solves them
  *   rdt-tool port
  *       a free UDP port on 127.0.0.1
  *   rdt-tool nocookie DAEMON_PORT COUNT
@@ -34,7 +55,9 @@
 #include <unistd.h>
 
 #include "rt_bvh.h"
+#include "rt_math.h"
 #include "rt_rig.h"
+#include "rt_suit.h"
 #include "rt_wire.h"
 
 static int64_t now_ns(void)
@@ -172,6 +195,252 @@ static int subset(const char *src, const char *jsonl, const char *out)
 	free(m);
 	rt_bvh_free(&b);
 	return n ? 0 : 1;
+}
+
+/* ------------------------------------------------------------ posecmp */
+
+#define PC_FRAMES 8192
+
+typedef struct pc_take {
+	int nj;
+	unsigned char have[PC_FRAMES];
+	double (*pos)[RT_MAX_JOINTS][3];
+} pc_take;
+
+/* "sequence" and "positions" of every line (retarget-sub --jsonl) */
+static int pc_read(const char *path, pc_take *t)
+{
+	FILE *f = fopen(path, "r");
+	if (!f) {
+		perror(path);
+		return -1;
+	}
+	t->pos = calloc(PC_FRAMES, sizeof *t->pos);
+	static char line[1 << 18];
+	while (fgets(line, sizeof line, f)) {
+		const char *q = strstr(line, "\"sequence\":"), *p = strstr(line, "\"positions\":[");
+		if (!q || !p)
+			continue;
+		long seq = strtol(q + 11, NULL, 10);
+		if (seq < 0 || seq >= PC_FRAMES)
+			continue;
+		p += 13;
+		int j = 0;
+		while (*p == '[' || *p == ',') {
+			if (*p == ',')
+				p++;
+			if (*p != '[' || j >= RT_MAX_JOINTS)
+				break;
+			char *e;
+			for (int k = 0; k < 3; k++) {
+				t->pos[seq][j][k] = strtod(p + 1, &e);
+				p = e;
+			}
+			if (*p != ']')
+				break;
+			p++;
+			j++;
+		}
+		if (!t->nj)
+			t->nj = j;
+		if (j == t->nj && j > 0)
+			t->have[seq] = 1;
+	}
+	fclose(f);
+	return t->nj ? 0 : -1;
+}
+
+static int cmp_d(const void *a, const void *b)
+{
+	double x = *(const double *)a, y = *(const double *)b;
+	return x < y ? -1 : x > y;
+}
+
+static int posecmp(const char *ref, const char *got, double mpu, const char *mode, double tol,
+                   int from)
+{
+	static pc_take a, b;
+	int aligned = !strcmp(mode, "aligned");
+	if (!aligned && strcmp(mode, "room")) {
+		fprintf(stderr, "posecmp: mode '%s' is not aligned or room\n", mode);
+		return 2;
+	}
+	if (pc_read(ref, &a) || pc_read(got, &b) || a.nj != b.nj) {
+		fprintf(stderr, "posecmp: %s, %s: no poses, or %d vs %d joints\n", ref, got, a.nj,
+		        b.nj);
+		return 1;
+	}
+	static double err[PC_FRAMES];
+	int n = 0, nref = 0, worst = -1;
+	for (int f = from; f < PC_FRAMES; f++) {
+		if (!a.have[f])
+			continue;
+		nref++;
+		if (!b.have[f])
+			continue;
+		const int nj = a.nj;
+		double ca[3] = {0, 0, 0}, cb[3] = {0, 0, 0}, q[4] = {1, 0, 0, 0};
+		static double ac[RT_MAX_JOINTS][3], bc[RT_MAX_JOINTS][3];
+		if (aligned)
+			for (int j = 0; j < nj; j++)
+				for (int k = 0; k < 3; k++) {
+					ca[k] += a.pos[f][j][k] / nj;
+					cb[k] += b.pos[f][j][k] / nj;
+				}
+		for (int j = 0; j < nj; j++)
+			for (int k = 0; k < 3; k++) {
+				ac[j][k] = a.pos[f][j][k] - ca[k];
+				bc[j][k] = b.pos[f][j][k] - cb[k];
+			}
+		if (aligned) /* GOT onto REF */
+			rt_best_rotation(nj, (const double(*)[3])bc, (const double(*)[3])ac, NULL,
+			                 q);
+		double e = 0;
+		for (int j = 0; j < nj; j++) {
+			double v[3];
+			rt_qrot(v, q, bc[j]);
+			e += rt_v3dist(v, ac[j]);
+		}
+		err[n] = e / nj * mpu;
+		if (getenv("RDT_VERBOSE"))
+			printf("sequence %d: %.3f mm\n", f, 1e3 * err[n]);
+		if (worst < 0 || err[n] > err[worst])
+			worst = n;
+		n++;
+	}
+	if (!n) {
+		fprintf(stderr, "posecmp: no sequence in both\n");
+		return 1;
+	}
+	double mean = 0, mx = err[worst];
+	for (int i = 0; i < n; i++)
+		mean += err[i] / n;
+	qsort(err, (size_t)n, sizeof err[0], cmp_d);
+	printf(
+	    "posecmp (%s): %d of %d frames from %d; mean joint error %.2f mm (p95 %.2f, max %.2f); "
+	    "tolerance %.2f mm\n",
+	    mode, n, nref, from, 1e3 * mean, 1e3 * err[(int)(0.95 * (n - 1))], 1e3 * mx, 1e3 * tol);
+	return mean <= tol && n * 10 >= nref * 9 ? 0 : 1;
+}
+
+/* ------------------------------------------------------------ suitref */
+
+/* v as a float on the wire carries it. Through a volatile: GCC 12.2 at
+ * -O2 turns (double)(float)x in a vectorized loop into x (seen on the
+ * offsets, anchors and distances below: only the loop's scalar tail was
+ * rounded). */
+static double as_float(double v)
+{
+	volatile float f = (float)v;
+	return f;
+}
+
+static int suitref(const char *src, double mpu, const char *scale, double noise_mm, double dropout,
+                   const char *anchors, unsigned long long seed, const char *out,
+                   const char *solved)
+{
+	static pc_take sv;
+	if (solved && pc_read(solved, &sv))
+		return 1;
+	static rt_bvh b;
+	static rt_skeleton wire, tgt;
+	static rt_rig rig;
+	static rt_suit suit;
+	static rt_dist_meas m[RT_SUIT_MAX_MEAS];
+	static double pos[RT_MAX_JOINTS][3], end[RT_MAX_JOINTS][3], pts[RT_MAX_POINTS][3];
+	rt_err err;
+	if (rt_bvh_load(src, &b, &err)) {
+		fprintf(stderr, "suitref: %s\n", err.msg);
+		return 1;
+	}
+	/* the skeleton as announced: offsets rounded to floats, End Sites
+	 * only where their offset is not zero (retarget-send sends those) */
+	wire = b.skel;
+	for (int j = 0; j < wire.njoints; j++) {
+		rt_joint *J = &wire.joints[j];
+		for (int i = 0; i < 3; i++) {
+			J->offset[i] = as_float(J->offset[i]);
+			J->end_offset[i] = as_float(J->end_offset[i]);
+		}
+		if (rt_v3norm(J->end_offset) == 0)
+			J->has_end = 0;
+	}
+	tgt = wire;
+	if (strcmp(scale, "none") && rt_skel_scale_arg(&tgt, scale, &err) < 0) {
+		fprintf(stderr, "suitref: %s\n", err.msg);
+		return 1;
+	}
+	int map[RT_MAX_JOINTS];
+	for (int j = 0; j < tgt.njoints; j++)
+		map[j] = j;
+	if (rt_rig_build(&rig, &wire, &tgt, map, &err)) {
+		fprintf(stderr, "suitref: %s\n", err.msg);
+		return 1;
+	}
+	rt_skel_fk(&wire, NULL, pos, NULL, end);
+	rt_rig_src_points(&rig, (const double(*)[3])pos, (const double(*)[3])end, pts);
+	rt_rig_set_reference(&rig, (const double(*)[3])pts);
+	if (rt_suit_layout(&suit, &b.skel, "default", &err) ||
+	    (strcmp(anchors, "none") && rt_suit_anchors(&suit, anchors, 1 / mpu, &err))) {
+		fprintf(stderr, "suitref: %s\n", err.msg);
+		return 1;
+	}
+	double anc[RT_MAX_ANCHORS][3];
+	for (int k = 0; k < suit.nanchors; k++)
+		for (int i = 0; i < 3; i++)
+			anc[k][i] = as_float(suit.anchor[k][i]);
+	rt_retarget_opts o;
+	rt_retarget_opts_default(&o);
+	o.budget_ms = 0;
+	rt_retargeter r;
+	if (rt_retargeter_init(&r, &rig, &o, &err) ||
+	    rt_retargeter_set_anchors(&r, suit.nanchors, (const double(*)[3])anc, &err)) {
+		fprintf(stderr, "suitref: %s\n", err.msg);
+		return 1;
+	}
+	rt_suit_rng g;
+	rt_suit_rng_seed(&g, seed);
+	double sigma = noise_mm * 1e-3 / mpu;
+	double *tf = calloc((size_t)tgt.nchannels + 1, sizeof *tf);
+	FILE *f = fopen(out, "w");
+	if (!f) {
+		perror(out);
+		return 1;
+	}
+	int64_t t0 = 1000000000000LL;
+	for (int fr = 0; fr < b.nframes; fr++) {
+		rt_skel_fk(&b.skel, b.motion + (size_t)fr * (size_t)b.skel.nchannels, pos, NULL,
+		           end);
+		int n = rt_suit_measure(&suit, (const double(*)[3])pos, sigma, dropout, &g, m,
+		                        RT_SUIT_MAX_MEAS);
+		for (int i = 0; i < n; i++) {
+			m[i].d = as_float(m[i].d);
+			m[i].conf = as_float(m[i].conf);
+		}
+		int64_t t = t0 + (int64_t)(fr * b.frame_time * 1e9);
+		if (rt_retarget_dist_update(&r, m, n, t, &err)) {
+			fprintf(stderr, "suitref: frame %d: %s\n", fr, err.msg);
+			return 1;
+		}
+		if (solved && (fr >= PC_FRAMES || !sv.have[fr]))
+			continue;
+		if (rt_retarget_dist_solve(&r, t, tf, NULL)) {
+			fprintf(stderr, "suitref: frame %d: the solve failed\n", fr);
+			return 1;
+		}
+		rt_skel_fk(&tgt, tf, pos, NULL, NULL);
+		fprintf(f, "{\"sequence\":%d,\"positions\":[", fr);
+		for (int j = 0; j < tgt.njoints; j++)
+			fprintf(f, "%s[%.7g,%.7g,%.7g]", j ? "," : "", pos[j][0], pos[j][1],
+			        pos[j][2]);
+		fprintf(f, "]}\n");
+	}
+	int bad = fclose(f);
+	rt_retargeter_free(&r);
+	rt_rig_free(&rig);
+	free(tf);
+	rt_bvh_free(&b);
+	return bad ? 1 : 0;
 }
 
 /* -------------------------------------------------------------- proxy */
@@ -377,6 +646,13 @@ int main(int argc, char **argv)
 	if (argc >= 4 && !strcmp(argv[1], "bvhcmp"))
 		return bvhcmp(argv[2], argv[3], argc > 4 ? atof(argv[4]) : 0.01,
 			      argc > 5 ? atoi(argv[5]) : 0);
+	if ((argc == 7 || argc == 8) && !strcmp(argv[1], "posecmp"))
+		return posecmp(argv[2], argv[3], atof(argv[4]), argv[5], atof(argv[6]),
+		               argc > 7 ? atoi(argv[7]) : 0);
+	if ((argc == 10 || argc == 11) && !strcmp(argv[1], "suitref"))
+		return suitref(argv[2], atof(argv[3]), argv[4], atof(argv[5]), atof(argv[6]),
+		               argv[7], strtoull(argv[8], NULL, 0), argv[9],
+		               argc > 10 ? argv[10] : NULL);
 	if (argc == 5 && !strcmp(argv[1], "subset"))
 		return subset(argv[2], argv[3], argv[4]);
 	if (argc == 8 && !strcmp(argv[1], "proxy"))
@@ -386,6 +662,8 @@ int main(int argc, char **argv)
 		return flood(atoi(argv[2]), atof(argv[3]));
 	if (argc == 4 && !strcmp(argv[1], "nocookie"))
 		return nocookie(atoi(argv[2]), atoi(argv[3]));
-	fprintf(stderr, "usage: rdt-tool bvhcmp|subset|proxy|flood|nocookie|port ... (see rdt_tool.c)\n");
+	fprintf(stderr,
+	        "usage: rdt-tool bvhcmp|subset|posecmp|suitref|proxy|flood|nocookie|port ... "
+	        "(see rdt_tool.c)\n");
 	return 2;
 }

@@ -1,8 +1,9 @@
 /* The receive -> solve -> publish path allocates nothing: the daemon runs
  * under an LD_PRELOAD shim counting malloc/calloc/realloc, once streaming
  * 241 frames to a subscriber and once 723 (the take three times), each
- * with one announcement and one subscription; the two counts must be
- * equal. */
+ * with one announcement and one subscription, of positions and of a
+ * simulated suit's distances (with anchors, noise and dropouts); the two
+ * counts must be equal. */
 #include <signal.h>
 #include <stdlib.h>
 #include <string.h>
@@ -23,18 +24,33 @@ static long run(const char *exe, const char *bvh, int frames)
 	if (rdt_sender_open(&s, bvh, "actor", d.port))
 		return -1;
 	rdt_sender_announce(&s);
+	static rdt_sender sd;
+	static rt_suit suit;
+	rt_err err;
+	if (rdt_sender_open(&sd, bvh, "suit", d.port) ||
+	    rt_suit_layout(&suit, &sd.bvh.skel, "default", &err) ||
+	    rt_suit_anchors(&suit, "default", 1 / 0.056444, &err))
+		return -1;
+	rdt_sender_suit_anchors(&sd, &suit);
+	rt_suit_rng g;
+	rt_suit_rng_seed(&g, 1);
 	rdt_sub_pump(&u, 50);
 	for (int f = 0; f < frames; f++) {
-		rdt_sender_frame(&s, 1 + f % (s.bvh.nframes - 1), (uint64_t)f, rdt_now_ns(), NULL, NULL);
+		int k = 1 + f % (s.bvh.nframes - 1);
+		rdt_sender_frame(&s, k, (uint64_t)f, rdt_now_ns(), NULL, NULL);
+		rdt_sender_suit(&sd, &suit, k, 0.005 / 0.056444, 0.1, &g, (uint64_t)f, NULL, NULL);
 		rdt_sub_pump(&u, 2);
 	}
 	rdt_sub_pump(&u, 200);
-	rdt_sstream *st = rdt_sub_stream(&u, "actor");
-	rdt_note("%d frames sent, %ld poses received", frames, st ? st->poses : 0);
+	rdt_sstream *st = rdt_sub_stream(&u, "actor"), *sst = rdt_sub_stream(&u, "suit");
+	rdt_note("%d frames sent, %ld poses received, %ld of the suit", frames, st ? st->poses : 0,
+	         sst ? sst->poses : 0);
 	/* the point is the path being used, not every frame (a loaded
 	 * machine may overrun some) */
 	RDT_CHECK(st && st->poses >= frames / 2, "poses %ld", st ? st->poses : 0);
+	RDT_CHECK(sst && sst->poses >= frames / 2, "suit poses %ld", sst ? sst->poses : 0);
 	rdt_sender_close(&s);
+	rdt_sender_close(&sd);
 	rdt_sub_close(&u, 1);
 	/* the count is written at exit, to the log rdt_daemon_stop removes:
 	 * read it first by keeping a copy */

@@ -25,7 +25,7 @@ deb=$(ls "$tmp"/out/retargetd_*.deb 2>/dev/null | head -1)
 dpkg-deb -I "$deb" >"$tmp/info"
 grep -q '^ Package: retargetd$' "$tmp/info" && ok "Package: retargetd" || bad "Package field"
 dep=$(sed -n 's/^ Depends: //p' "$tmp/info")
-for p in libc6 libprotobuf-c1 libinih1 libsystemd0; do
+for p in libc6 libprotobuf-c1 libinih1 libsystemd0 libhidapi-hidraw0 libusb-1.0-0 libudev1; do
   echo "$dep" | grep -q "$p" || bad "Depends lacks $p ($dep)"
 done
 echo "$dep" | grep -q libsystemd0 && ok "Depends: $dep"
@@ -48,7 +48,7 @@ for f in usr/sbin/retargetd usr/bin/retargetctl usr/bin/retarget usr/bin/retarge
          usr/share/man/man8/retargetd.8.gz usr/share/man/man5/retargetd.conf.5.gz \
          usr/share/man/man1/retarget.1.gz usr/share/man/man1/retarget-send.1.gz \
          usr/share/man/man1/retarget-sub.1.gz usr/share/man/man1/retargetctl.1.gz \
-         usr/share/doc/retargetd/PROTOCOL.md; do
+         usr/share/doc/retargetd/PROTOCOL.md usr/share/doc/retargetd/HID.md; do
   [ -e "$R/$f" ] || bad "missing /$f"
 done
 ls "$R/usr/lib/$ma"/libretarget-client.so.* >/dev/null 2>&1 || bad "missing libretarget-client.so.*"

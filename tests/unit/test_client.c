@@ -6,6 +6,9 @@
  *  - sender: a 128-joint skeleton with 63-byte names is announced (split),
  *    a 128-joint frame arrives split and reassembles exactly; an
  *    AnnounceRequest makes it announce again; periodic announcements.
+ *  - distances: anchors go into every announcement part; a distance frame
+ *    too big for a datagram arrives in numbered parts carrying every pair
+ *    once, sequence numbers shared with position frames; bad pairs refused.
  *  - subscriber: the first Subscribe is padded and carries no cookie; the
  *    Cookie is echoed; heartbeats follow; a 128-joint target skeleton and
  *    pose arrive split, shuffled, with a duplicate and a late part, and
@@ -270,6 +273,116 @@ static void test_sender_frames(void **state)
 	rtc_sender_stats st;
 	rtc_sender_get_stats(s, &st);
 	assert_true(st.frames == 4 && st.announces == 2);
+	rtc_sender_close(s);
+	fake_close(&F);
+}
+
+/* ---- distances ------------------------------------------------------ */
+
+static void test_sender_distances(void **state)
+{
+	(void)state;
+	static rtw_asm a;
+	static rtc_distance m[RTC_MAX_DIST_PAIRS + 1];
+	static unsigned char seen[RTC_MAX_DIST_PAIRS];
+	rtc_skeleton sk;
+	rtc_sender *s;
+	rtc_err err;
+	const float anchors[3][3] = {{-3, 0.5f, -3}, {3, 2.5f, -3}, {0, 1, 3}};
+
+	make_skeleton(&sk);
+	fake_open(&F);
+	assert_int_equal(rtc_sender_open(&s, "127.0.0.1", F.port, stream63, &sk, &err), 0);
+	rtc_sender_set_announce_interval(s, 0);
+	expect_announce(&F, s, &a);
+	assert_int_equal(a.nanchors, 0);
+	/* anchors: announced at once, in every part */
+	assert_int_equal(rtc_sender_set_anchors(s, 3, anchors, &err), 0);
+	rtw_asm_reset(&a);
+	for (rtw_asm_result r = RTW_ASM_PARTIAL; r == RTW_ASM_PARTIAL;) {
+		rtw_packet *p = fake_recv(&F, 2000);
+		assert_non_null(p);
+		assert_int_equal(p->body_case, RETARGETD__V1__PACKET__BODY_ANNOUNCE);
+		assert_int_equal(p->announce->n_anchors, 9);
+		r = rtw_asm_add(&a, p);
+	}
+	assert_int_equal(a.nanchors, 3);
+	assert_memory_equal(a.anchors, anchors, sizeof anchors);
+
+	/* 600 pairs: several parts, every pair once */
+	const int n = 600;
+	for (int i = 0; i < n; i++) {
+		m[i].a = (unsigned)(i % NJ);
+		m[i].b = i % 5 == 0 ? RTC_ANCHOR_NODE(i % 3) : (unsigned)((i + 1 + i / NJ) % NJ);
+		if (m[i].b == m[i].a)
+			m[i].b = (m[i].a + 1) % NJ;
+		m[i].d = (float)i / 8;
+		m[i].confidence = (float)(i % 11) / 10;
+	}
+	assert_true(rtc_sender_next_sequence(s) == 0);
+	assert_int_equal(rtc_sender_send_distances(s, m, n, 4242, &err), 0);
+	memset(seen, 0, sizeof seen);
+	int parts = 0, nparts = -1, got = 0;
+	while (nparts < 0 || parts < nparts) {
+		rtw_packet *p = fake_recv(&F, 2000);
+		assert_non_null(p);
+		assert_int_equal(p->body_case, RETARGETD__V1__PACKET__BODY_DISTANCES);
+		const Retargetd__V1__DistanceFrame *df = p->distances;
+		assert_true(F.len <= RTW_MAX_DATAGRAM);
+		assert_true(df->sequence == 0 && df->capture_ns == 4242);
+		assert_true(df->session == rtc_sender_session(s));
+		assert_int_equal(df->skeleton_hash, rtc_sender_skeleton_hash(s));
+		assert_int_equal(df->part, parts);
+		nparts = (int)df->parts;
+		/* parts are consecutive pair ranges: find where this one starts */
+		int at = got;
+		for (size_t i = 0; i < df->n_node_a; i++, got++) {
+			assert_true(at + (int)i < n);
+			const rtc_distance *e = &m[at + i];
+			assert_int_equal(df->node_a[i], e->a);
+			assert_int_equal(df->node_b[i], e->b);
+			assert_true(df->distance[i] == e->d && df->confidence[i] == e->confidence);
+			seen[at + i]++;
+		}
+		parts++;
+	}
+	assert_int_equal(got, n);
+	assert_true(nparts > 3);
+	for (int i = 0; i < n; i++)
+		assert_int_equal(seen[i], 1);
+	/* nothing measured: one part of no pair; the sequence goes on */
+	assert_int_equal(rtc_sender_send_distances(s, m, 0, RTC_NOW, &err), 0);
+	rtw_packet *p = fake_recv(&F, 2000);
+	assert_non_null(p);
+	assert_true(p->distances->sequence == 1 && p->distances->n_node_a == 0 &&
+		    p->distances->parts == 1);
+
+	/* refused, no sequence number used: a node past the skeleton, an
+	 * anchor not set, a == b, negative, NaN, confidence > 1, too many */
+	static const struct {
+		unsigned a, b;
+		float d, c;
+	} bad[] = {
+		{NJ, 1, 1, 1},   {0, NJ, 1, 1},    {0, RTC_ANCHOR_NODE(3), 1, 1},
+		{5, 5, 1, 1},    {0, 1, -1, 1},    {0, 1, NAN, 1},
+		{0, 1, 1, 1.5f}, {0, 1, 1, -0.1f}, {0, 1, INFINITY, 1},
+	};
+	for (size_t k = 0; k < sizeof bad / sizeof bad[0]; k++) {
+		rtc_distance e[2] = {{0, 1, 2, 1}, {bad[k].a, bad[k].b, bad[k].d, bad[k].c}};
+		assert_int_equal(rtc_sender_send_distances(s, e, 2, RTC_NOW, &err),
+				 RTC_ERR_INVALID);
+		assert_non_null(strstr(err.msg, "distance 1"));
+	}
+	assert_int_equal(rtc_sender_send_distances(s, m, RTC_MAX_DIST_PAIRS + 1, RTC_NOW, &err),
+			 RTC_ERR_LIMIT);
+	assert_true(rtc_sender_next_sequence(s) == 2);
+	expect_nothing(&F, 50);
+	/* anchors: too many, not finite */
+	static float many[RTC_MAX_ANCHORS + 1][3];
+	assert_int_equal(rtc_sender_set_anchors(s, RTC_MAX_ANCHORS + 1, many, &err), RTC_ERR_LIMIT);
+	many[0][1] = NAN;
+	assert_int_equal(rtc_sender_set_anchors(s, 1, many, &err), RTC_ERR_INVALID);
+	expect_nothing(&F, 50);
 	rtc_sender_close(s);
 	fake_close(&F);
 }
@@ -840,6 +953,7 @@ int main(void)
 		cmocka_unit_test(test_sender_frames),
 		cmocka_unit_test(test_sender_announce_request),
 		cmocka_unit_test(test_sender_bad_input),
+	    cmocka_unit_test(test_sender_distances),
 		cmocka_unit_test(test_subscriber_flow),
 		cmocka_unit_test(test_subscriber_refused),
 		cmocka_unit_test(test_subscriber_daemon_restart),

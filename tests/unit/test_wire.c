@@ -1,7 +1,9 @@
 /* Unit tests for the wire helpers (proto/rt_wire.c): decode into the arena
  * and validation, encode, the skeleton hash, splitting by joint range and
- * reassembly in any order, that none of it uses the heap, and a fuzz loop of
- * random and mutated datagrams (run under ASan + UBSan by tests/run-all).
+ * reassembly in any order, distance frames (split by pair range, every
+ * rejection) and announced anchors, that none of it uses the heap, and a
+ * fuzz loop of random and mutated datagrams (run under ASan + UBSan by
+ * tests/run-all).
  *
  * RTW_FUZZ_ITERS and RTW_FUZZ_SEED in the environment change the fuzz
  * loop's length and seed.
@@ -231,6 +233,44 @@ static void whole_pose(whole *w, skel *s, uint64_t session, uint64_t seq, int co
 	w->po.solver = &w->sf;
 	w->pk.body_case = RETARGETD__V1__PACKET__BODY_POSE;
 	w->pk.pose = &w->po;
+}
+
+/* A whole distance frame of n pairs (the template rtw_split takes):
+ * pair i joins joints i % 100 and (i + 1 + i / 100) % 128, every 7th pair
+ * is a joint's range to one of the 16 anchors. */
+typedef struct whole_dist {
+	rtw_packet pk;
+	Retargetd__V1__DistanceFrame df;
+	uint32_t a[RTW_MAX_DIST_PAIRS], b[RTW_MAX_DIST_PAIRS];
+	float d[RTW_MAX_DIST_PAIRS], c[RTW_MAX_DIST_PAIRS];
+} whole_dist;
+
+static void make_dist(whole_dist *w, int n, uint64_t session, uint64_t seq)
+{
+	rtw_packet_init(&w->pk);
+	retargetd__v1__distance_frame__init(&w->df);
+	for (int i = 0; i < n; i++) {
+		w->a[i] = (uint32_t)(i % 100);
+		w->b[i] = i % 7 == 3 ? RTW_ANCHOR_NODE + (uint32_t)(i % RTW_MAX_ANCHORS)
+				     : (uint32_t)((i % 100 + 1 + i / 100) % RTW_MAX_JOINTS);
+		if (w->b[i] == w->a[i])
+			w->b[i] = (w->a[i] + 1) % RTW_MAX_JOINTS;
+		w->d[i] = fabsf(rndf());
+		w->c[i] = (float)(rnd64() % 1001) / 1000.0f;
+	}
+	w->df.stream = stream63;
+	w->df.session = session;
+	w->df.sequence = seq;
+	w->df.capture_ns = -42;
+	w->df.skeleton_hash = 0x12345678u;
+	w->df.parts = 1;
+	w->df.n_node_a = w->df.n_node_b = w->df.n_distance = w->df.n_confidence = (size_t)n;
+	w->df.node_a = w->a;
+	w->df.node_b = w->b;
+	w->df.distance = w->d;
+	w->df.confidence = w->c;
+	w->pk.body_case = RETARGETD__V1__PACKET__BODY_DISTANCES;
+	w->pk.distances = &w->df;
 }
 
 typedef struct dgrams {
@@ -1089,6 +1129,240 @@ static void test_reject_fields(void **state)
 	assert_string_equal(rtw_asm_result_name(RTW_ASM_LATE), "late");
 }
 
+/* ---- distance frames and anchors ---------------------------------- */
+
+/* Split w, check every part alone (decodes, numbered, within a datagram)
+ * and that the parts' pairs are w's, in order, once each. */
+static void split_dist(const whole_dist *w, dgrams *g)
+{
+	g->n = 0;
+	assert_int_equal(rtw_split(&w->pk, collect, g), 0);
+	size_t next = 0;
+	for (int i = 0; i < g->n; i++) {
+		rtw_packet *p = decode_ok(g->buf[i], g->len[i]);
+		assert_int_equal(p->body_case, RETARGETD__V1__PACKET__BODY_DISTANCES);
+		const Retargetd__V1__DistanceFrame *m = p->distances;
+		assert_string_equal(m->stream, w->df.stream);
+		assert_true(m->session == w->df.session && m->sequence == w->df.sequence);
+		assert_true(m->capture_ns == w->df.capture_ns);
+		assert_int_equal(m->skeleton_hash, w->df.skeleton_hash);
+		assert_int_equal(m->part, i);
+		assert_int_equal(m->parts, g->n);
+		size_t k = m->n_node_a;
+		assert_true(next + k <= w->df.n_node_a);
+		assert_memory_equal(m->node_a, w->a + next, k * sizeof(uint32_t));
+		assert_memory_equal(m->node_b, w->b + next, k * sizeof(uint32_t));
+		assert_memory_equal(m->distance, w->d + next, k * sizeof(float));
+		assert_memory_equal(m->confidence, w->c + next, k * sizeof(float));
+		next += k;
+	}
+	assert_int_equal(next, w->df.n_node_a);
+}
+
+static void test_distances_split(void **state)
+{
+	(void)state;
+	static whole_dist w;
+	dgrams *g = calloc(1, sizeof *g);
+
+	/* the default suit with 4 anchors: 136 pairs + 17 x 4 ranges */
+	make_dist(&w, 204, 9, 77);
+	split_dist(&w, g);
+	assert_int_equal(g->n, 2);
+	/* greedy: every part but the last is close to full (a pair is at
+	 * most 11 bytes) */
+	assert_true(g->len[0] > RTW_MAX_DATAGRAM - 11);
+	/* small: one part */
+	make_dist(&w, 10, 9, 78);
+	split_dist(&w, g);
+	assert_int_equal(g->n, 1);
+	/* nothing measured: still one part, a frame of no pairs */
+	make_dist(&w, 0, 9, 79);
+	split_dist(&w, g);
+	assert_int_equal(g->n, 1);
+	/* the most a frame may carry */
+	make_dist(&w, RTW_MAX_DIST_PAIRS, 9, 80);
+	split_dist(&w, g);
+	assert_true(g->n > 20 && g->n <= RTW_MAX_DIST_PARTS);
+	/* whatever `parts` the template says is replaced */
+	w.df.parts = 0;
+	split_dist(&w, g);
+	/* templates that are not a whole frame: -1 */
+	w.df.part = 1;
+	assert_int_equal(rtw_split(&w.pk, collect, g), -1);
+	w.df.part = 0;
+	w.df.n_confidence--;
+	assert_int_equal(rtw_split(&w.pk, collect, g), -1);
+	w.df.n_confidence++;
+	w.df.n_node_b--;
+	assert_int_equal(rtw_split(&w.pk, collect, g), -1);
+	w.df.n_node_b++;
+	w.df.n_node_a = w.df.n_node_b = w.df.n_distance = w.df.n_confidence =
+	    RTW_MAX_DIST_PAIRS + 1;
+	assert_int_equal(rtw_split(&w.pk, collect, g), -1);
+	/* the callback's value stops it */
+	make_dist(&w, 204, 9, 81);
+	int calls = 0;
+	assert_int_equal(rtw_split(&w.pk, stop_after_one, &calls), 7);
+	assert_int_equal(calls, 1);
+	free(g);
+}
+
+static void test_distances_reject(void **state)
+{
+	(void)state;
+	static whole_dist w;
+
+	make_dist(&w, 20, 1, 1);
+	assert_int_equal(decode_pk(&w.pk), RTW_OK);
+	/* boundaries that are fine: the last joint, the last anchor, d = 0,
+	 * confidences 0 and 1, -0 */
+	w.a[0] = RTW_MAX_JOINTS - 1;
+	w.b[0] = RTW_ANCHOR_NODE + RTW_MAX_ANCHORS - 1;
+	w.d[0] = 0;
+	w.c[0] = 0;
+	w.c[1] = 1;
+	w.d[2] = -0.0f;
+	assert_int_equal(decode_pk(&w.pk), RTW_OK);
+	/* arrays of different lengths */
+	w.df.n_node_b = 19;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.df.n_node_b = 20;
+	w.df.n_distance = 19;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.df.n_distance = 20;
+	w.df.n_confidence = 0;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.df.n_confidence = 20;
+	/* ids: node_a past the joints or an anchor; node_b past the joints,
+	 * between joints and anchors, past the anchors; a pair of one node */
+	static const uint32_t bad_a[] = {RTW_MAX_JOINTS, RTW_ANCHOR_NODE, 0xffffffffu};
+	for (size_t i = 0; i < sizeof bad_a / sizeof bad_a[0]; i++) {
+		uint32_t keep = w.a[5];
+		w.a[5] = bad_a[i];
+		assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+		w.a[5] = keep;
+	}
+	static const uint32_t bad_b[] = {RTW_MAX_JOINTS, RTW_ANCHOR_NODE - 1,
+					 RTW_ANCHOR_NODE + RTW_MAX_ANCHORS, 0xffffffffu};
+	for (size_t i = 0; i < sizeof bad_b / sizeof bad_b[0]; i++) {
+		uint32_t keep = w.b[5];
+		w.b[5] = bad_b[i];
+		assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+		w.b[5] = keep;
+	}
+	uint32_t keep = w.b[6];
+	w.b[6] = w.a[6];
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.b[6] = keep;
+	/* distances: NaN, Inf (nonfinite), negative (range) */
+	w.d[7] = NAN;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_NONFINITE);
+	w.d[7] = INFINITY;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_NONFINITE);
+	w.d[7] = -0.001f;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.d[7] = 1;
+	/* confidence: above 1, below 0, NaN */
+	w.c[8] = 1.0001f;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.c[8] = -0.5f;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.c[8] = NAN;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_NONFINITE);
+	w.c[8] = 0.5f;
+	/* a range error wins over a NaN elsewhere, as for joints */
+	w.d[9] = NAN;
+	w.a[10] = RTW_MAX_JOINTS;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.d[9] = 1;
+	w.a[10] = 3;
+	assert_int_equal(decode_pk(&w.pk), RTW_OK);
+	/* parts: 0 (unset), part == parts, past the limit */
+	w.df.parts = 0;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.df.parts = 3;
+	w.df.part = 3;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.df.part = 2;
+	assert_int_equal(decode_pk(&w.pk), RTW_OK);
+	w.df.parts = RTW_MAX_DIST_PARTS + 1;
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.df.parts = RTW_MAX_DIST_PARTS;
+	w.df.part = RTW_MAX_DIST_PARTS - 1;
+	assert_int_equal(decode_pk(&w.pk), RTW_OK);
+	w.df.parts = 1;
+	w.df.part = 0;
+	/* the stream name */
+	w.df.stream = "";
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.df.stream = "a\tb";
+	assert_int_equal(decode_pk(&w.pk), RTW_REJ_RANGE);
+	w.df.stream = stream63;
+	/* a part of no pair is a frame in which nothing was measured */
+	w.df.n_node_a = w.df.n_node_b = w.df.n_distance = w.df.n_confidence = 0;
+	assert_int_equal(decode_pk(&w.pk), RTW_OK);
+	/* more pairs than a datagram holds: size (caught before decoding) */
+	static whole_dist big;
+	make_dist(&big, 300, 1, 2);
+	uint8_t buf[8192];
+	size_t len = protobuf_c_message_get_packed_size(&big.pk.base);
+	assert_true(len > RTW_MAX_DATAGRAM && len <= sizeof buf);
+	protobuf_c_message_pack(&big.pk.base, buf);
+	rtw_packet *out;
+	assert_int_equal(rtw_decode(&arena, buf, len, &out), RTW_REJ_SIZE);
+}
+
+static float anchors_xyz[3 * (RTW_MAX_ANCHORS + 1)];
+
+static void check_announce_anchors(const rtw_asm *a, const void *ctx)
+{
+	const whole *w = ctx;
+	check_announce(a, ctx);
+	assert_int_equal(a->nanchors, (int)w->an.n_anchors / 3);
+	for (int k = 0; k < a->nanchors; k++)
+		for (int i = 0; i < 3; i++)
+			assert_true(a->anchors[k][i] == anchors_xyz[3 * k + i]);
+}
+
+static void test_announce_anchors(void **state)
+{
+	(void)state;
+	dgrams *g = calloc(1, sizeof *g);
+	for (int i = 0; i < 3 * (RTW_MAX_ANCHORS + 1); i++)
+		anchors_xyz[i] = rndf();
+
+	make_skel(&S, 4);
+	whole_announce(&W, &S, 3);
+	W.an.n_anchors = 3 * RTW_MAX_ANCHORS;
+	W.an.anchors = anchors_xyz;
+	assert_int_equal(decode_pk(&W.pk), RTW_OK);
+	W.an.n_anchors = 3 * RTW_MAX_ANCHORS + 3; /* 17 */
+	assert_int_equal(decode_pk(&W.pk), RTW_REJ_RANGE);
+	W.an.n_anchors = 4; /* not x, y, z each */
+	assert_int_equal(decode_pk(&W.pk), RTW_REJ_RANGE);
+	W.an.n_anchors = 12;
+	anchors_xyz[7] = NAN;
+	assert_int_equal(decode_pk(&W.pk), RTW_REJ_NONFINITE);
+	anchors_xyz[7] = 1.5f;
+
+	/* split: the anchors go into every part, and reassembly keeps them */
+	make_skel(&S, NJ);
+	whole_announce(&W, &S, 0xabcdef);
+	W.an.n_anchors = 12;
+	W.an.anchors = anchors_xyz;
+	split_into(&W.pk, g);
+	assert_true(g->n > 1);
+	for (int i = 0; i < g->n; i++)
+		assert_int_equal(decode_ok(g->buf[i], g->len[i])->announce->n_anchors, 12);
+	reassemble_every_order(g, NULL, check_announce_anchors, &W);
+	/* none: nanchors 0 */
+	W.an.n_anchors = 0;
+	split_into(&W.pk, g);
+	reassemble_every_order(g, NULL, check_announce_anchors, &W);
+	free(g);
+}
+
 /* ---- no heap ------------------------------------------------------- */
 
 #ifdef COUNT_ALLOCS
@@ -1125,9 +1399,13 @@ static void test_no_heap(void **state)
 	assert_int_equal(rtw_split(&w.pk, collect, g), 0);
 	whole_pose(&w, &s, 3, 9, 3);
 	assert_int_equal(rtw_split(&w.pk, collect, g), 0);
+	static whole_dist wd;
+	make_dist(&wd, 600, 3, 9);
+	assert_int_equal(rtw_split(&wd.pk, collect, g), 0);
 
 	long before = heap_allocs;
 	assert_int_equal(rtw_split(&w.pk, count_only, &n), 0);
+	assert_int_equal(rtw_split(&wd.pk, count_only, &n), 0);
 	rtw_asm_reset(&a);
 	for (int i = 0; i < g->n; i++) {
 		assert_int_equal(rtw_decode(&arena, g->buf[i], g->len[i], &p), RTW_OK);
@@ -1212,6 +1490,15 @@ static void test_fuzz(void **state)
 	make_skel(&s, 2);
 	whole_pose(&w, &s, 3, 9, 1);
 	assert_int_equal(rtw_split(&w.pk, collect, seeds), 0);
+	static whole_dist wd;
+	make_dist(&wd, 204, 3, 9);
+	assert_int_equal(rtw_split(&wd.pk, collect, seeds), 0);
+	static float anc[12] = {1, 2, 3, -4, 5, 6, 7, -8, 9, 10, 11, -12};
+	make_skel(&s, 3);
+	whole_announce(&w, &s, 3);
+	w.an.n_anchors = 12;
+	w.an.anchors = anc;
+	assert_int_equal(rtw_split(&w.pk, collect, seeds), 0);
 
 	rtw_asm_reset(&as);
 	for (long it = 0; it < iters; it++) {
@@ -1285,6 +1572,9 @@ int main(void)
 		cmocka_unit_test(test_asm_replace_and_mismatch),
 		cmocka_unit_test(test_reject_bytes),
 		cmocka_unit_test(test_reject_fields),
+	    cmocka_unit_test(test_distances_split),
+	    cmocka_unit_test(test_distances_reject),
+	    cmocka_unit_test(test_announce_anchors),
 		cmocka_unit_test(test_no_heap),
 		cmocka_unit_test(test_fuzz),
 	};

@@ -31,6 +31,7 @@ typedef struct bench_take {
 	int nframes;	  /* problems kept */
 	int take_frames;  /* frames of the take the retargeter ran over */
 	double mu_pre;	  /* anchor weight the retargeter's preconditioner assumes */
+	double pre_tol, pre_turn; /* its solver's rebuild tolerances */
 	double *d;	  /* nframes x npairs */
 	double *w;	  /* nframes x npairs */
 	double *start;	  /* nframes x np x 3 */
@@ -104,6 +105,7 @@ typedef struct bench_result {
 	int iterations;
 	int evaluations;
 	int64_t setup_ns; /* per-frame setup inside the timed call (weights) */
+	int rebuilds;	  /* preconditioner builds inside the call */
 } bench_result;
 
 typedef struct bench_solver {
@@ -118,6 +120,7 @@ typedef struct bench_solver {
 	int (*solve)(void *state, const bench_take *t, int f, int budget,
 		     double (*x)[3], bench_result *r);
 	void (*destroy)(void *state);
+	int optional; /* run only when --solvers names it */
 } bench_solver;
 
 /* The solvers compiled in, in table order; returns their count. */

@@ -290,6 +290,8 @@ static int record_bvh(bench_take *t, const rt_bvh *b, const bench_record_opts *o
 	if (rc)
 		goto out;
 	t->mu_pre = ro.precondition ? ro.temporal : 0;
+	t->pre_tol = r.solver.pre_tol;
+	t->pre_turn = r.solver.pre_turn;
 
 	rec.t = t;
 	int slot = 0;
@@ -643,6 +645,8 @@ int bench_take_replay(bench_take *t)
 	double (*x)[3] = malloc(sizeof(double[3]) * (size_t)t->np);
 	int same = 0;
 	if (x && !rt_solver_init(&s, t->np, take_w(t, 0), NULL)) {
+		s.pre_tol = t->pre_tol;
+		s.pre_turn = t->pre_turn;
 		if (!ro.precondition || !rt_solver_precondition(&s, 1, ro.temporal, NULL))
 			for (int f = 0; f < t->nframes; f++) {
 				if (rt_solver_set_weights(&s, take_w(t, f)))
@@ -654,8 +658,12 @@ int bench_take_replay(bench_take *t)
 				if (rt_solver_solve(&s, take_d(t, f), x, t->prod_cap[f],
 						    t->prod_gtol[f], 0, NULL))
 					continue;
-				same += bench_objective_value(t, f, OBJ_ANCHORED,
-							      (const double(*)[3])x) == t->prod_obj[f];
+				/* the preconditioner's build pose depends on the
+				 * retargeter's other solves (cuts, limb repairs),
+				 * which are not replayed: close, not bit for bit */
+				const double v = bench_objective_value(t, f, OBJ_ANCHORED,
+								       (const double(*)[3])x);
+				same += fabs(v - t->prod_obj[f]) <= 1e-6 * fabs(t->prod_obj[f]);
 			}
 		rt_solver_free(&s);
 	}

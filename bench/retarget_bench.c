@@ -70,6 +70,9 @@ static const char usage_text[] =
 	"      --max-seconds S    sweep time per solver and take (default 60)\n"
 	"      --max-budget N     largest iteration budget tried (default 5000)\n"
 	"      --cpu N            core to pin to (default: the last allowed one)\n"
+	"      --repeat R         time the reported budget R times from a fresh\n"
+	"                         state, each frame's fastest (default 5; 1 with\n"
+	"                         --quick); the sweep itself runs once\n"
 	"Output:\n"
 	"      --json FILE        results as JSON\n"
 	"      --png FILE         time per frame against stress excess (gnuplot)\n"
@@ -83,7 +86,7 @@ typedef struct opts {
 	const char *json, *png, *scale, *solvers;
 	const char *takes[64];
 	int ntakes;
-	int quick, frames, synthetic, ref_iters, max_budget, cpu;
+	int quick, frames, synthetic, ref_iters, max_budget, cpu, repeat;
 	double target, floor, max_seconds;
 } opts;
 
@@ -96,8 +99,10 @@ typedef struct run_stats {
 	double below; /* fraction of frames below the reference (excess < -1e-6) */
 	double med_us, p99_us, max_us, mean_us, setup_med_us, solve_med_us;
 	double iters, evals, allocs; /* per frame */
+	double rebuilds;	    /* preconditioner builds per frame */
 	double f0_us, f0_ex;	    /* frame 0 */
 	int failures;
+	int repeat;		    /* passes timed (per-frame minimum) */
 } run_stats;
 
 typedef struct solver_report {
@@ -161,44 +166,83 @@ static double elapsed_s(int64_t t0)
 typedef struct scratch {
 	double *us, *ex, *setup, *solve;
 	double (*x)[3];
+	volatile double sink;
 } scratch;
 
+/* Bring frame f's problem into the cache, as the retargeter has it when it
+ * calls its solver (it has just computed the distances and weights): the
+ * recorded takes are tens of megabytes, and fetching a frame's 3-300 KB
+ * from memory inside the timed call would be timed too. Every solver gets
+ * the same. */
+static double touch_frame(const bench_take *t, int f)
+{
+	double s = 0;
+	const double *d = take_d(t, f), *w = take_w(t, f);
+	const double *x = &take_start(t, f)[0][0], *a = &take_anchor(t, f)[0][0];
+	for (int k = 0; k < t->npairs; k += 8)
+		s += d[k] + w[k];
+	for (int k = 0; k < 3 * t->np; k += 8)
+		s += x[k] + a[k];
+	return s;
+}
+
+/* One run: every frame in order from a fresh solver state, at one
+ * budget. With repeat > 1 the whole run is repeated (each time from a
+ * fresh state, so every frame sees the same history) and each frame's
+ * time is its fastest: on a shared machine that removes the other
+ * processes' interruptions rather than averaging them in. Accuracy,
+ * counts and allocations come from the first pass (they do not depend on
+ * the pass). */
 static int run_solver(const bench_solver *s, const bench_take *t, int budget, int nframes,
-		      scratch *sc, run_stats *o, rt_err *err)
+		      int repeat, scratch *sc, run_stats *o, rt_err *err)
 {
 	memset(o, 0, sizeof *o);
 	o->budget = budget;
 	o->nframes = nframes;
-	void *st = s->create(t, err);
-	if (!st)
-		return -1;
-	double iters = 0, evals = 0;
+	double iters = 0, evals = 0, rebuilds = 0;
 	uint64_t allocs = 0;
-	for (int f = 0; f < nframes; f++) {
-		bench_result r = {0, 0, 0};
-		const uint64_t a0 = bench_alloc_count();
-		const int64_t t0 = rt_now_ns();
-		int rc = s->solve(st, t, f, budget, sc->x, &r);
-		const int64_t t1 = rt_now_ns();
-		allocs += bench_alloc_count() - a0;
-		sc->us[f] = (double)(t1 - t0) / 1e3;
-		sc->setup[f] = (double)r.setup_ns / 1e3;
-		iters += r.iterations;
-		evals += r.evaluations;
-		if (rc) {
-			o->failures++;
-			sc->ex[f] = INFINITY;
-		} else {
-			double v = bench_objective_value(t, f, s->objective,
-							 (const double(*)[3])sc->x);
-			sc->ex[f] = rel_excess(v, t->ref[s->objective][f]);
+	for (int pass = 0; pass < (repeat > 1 ? repeat : 1); pass++) {
+		void *st = s->create(t, err);
+		if (!st)
+			return -1;
+		for (int f = 0; f < nframes; f++) {
+			bench_result r = {0, 0, 0, 0};
+			sc->sink += touch_frame(t, f);
+			const uint64_t a0 = bench_alloc_count();
+			const int64_t t0 = rt_now_ns();
+			int rc = s->solve(st, t, f, budget, sc->x, &r);
+			const int64_t t1 = rt_now_ns();
+			const double us = (double)(t1 - t0) / 1e3, setup = (double)r.setup_ns / 1e3;
+			if (pass > 0) {
+				if (us < sc->us[f]) {
+					sc->us[f] = us;
+					sc->setup[f] = setup;
+				}
+				continue;
+			}
+			allocs += bench_alloc_count() - a0;
+			sc->us[f] = us;
+			sc->setup[f] = setup;
+			iters += r.iterations;
+			evals += r.evaluations;
+			rebuilds += r.rebuilds;
+			if (rc) {
+				o->failures++;
+				sc->ex[f] = INFINITY;
+			} else {
+				double v = bench_objective_value(t, f, s->objective,
+								 (const double(*)[3])sc->x);
+				sc->ex[f] = rel_excess(v, t->ref[s->objective][f]);
+			}
 		}
+		s->destroy(st);
 	}
-	s->destroy(st);
+	o->repeat = repeat > 1 ? repeat : 1;
 	o->f0_us = sc->us[0];
 	o->f0_ex = sc->ex[0];
 	o->iters = iters / nframes;
 	o->evals = evals / nframes;
+	o->rebuilds = rebuilds / nframes;
 	o->allocs = bench_alloc_counting() ? (double)allocs / nframes : NAN;
 	double sum = 0;
 	for (int f = 0; f < nframes; f++)
@@ -241,7 +285,7 @@ static run_stats *do_run(solver_report *r, const bench_take *t, int budget, int 
 {
 	run_stats tmp;
 	rt_err err = {""};
-	if (run_solver(r->s, t, budget, nframes, sc, &tmp, &err)) {
+	if (run_solver(r->s, t, budget, nframes, 1, sc, &tmp, &err)) {
 		snprintf(r->error, sizeof r->error, "%s", err.msg[0] ? err.msg : "setup failed");
 		return NULL;
 	}
@@ -355,20 +399,16 @@ static void sweep(solver_report *r, const bench_take *t, const opts *o, scratch 
 		else
 			f0_fail = mid;
 	}
-	/* One timing of a first frame is one sample: take the median of three
+	/* One timing of a first frame is one sample: the fastest of --repeat
 	 * fresh first frames at that budget. */
 	if (f0_pass > 0) {
-		double us[3];
-		for (int k = 0; k < 3; k++) {
-			run_stats s;
-			rt_err err;
-			if (run_solver(r->s, t, f0_pass, 1, sc, &s, &err))
-				goto done;
-			us[k] = s.f0_us;
-			r->first_ex = s.f0_ex;
-		}
+		run_stats s;
+		rt_err err;
+		if (run_solver(r->s, t, f0_pass, 1, o->repeat < 3 ? 3 : o->repeat, sc, &s, &err))
+			goto done;
+		r->first_ex = s.f0_ex;
 		r->first_budget = f0_pass;
-		r->first_us = quantile(us, 3, 0.5);
+		r->first_us = s.f0_us;
 	}
 
 done:
@@ -381,6 +421,14 @@ done:
 			r->chosen = i;
 		if (r->best < 0 || s->med_ex < r->runs[r->best].med_ex)
 			r->best = i;
+	}
+	/* The reported run, timed again: --repeat passes, per-frame minimum. */
+	const int rep = r->chosen >= 0 ? r->chosen : r->best;
+	if (rep >= 0 && o->repeat > 1) {
+		run_stats s;
+		rt_err err = {""};
+		if (!run_solver(r->s, t, r->runs[rep].budget, nf, o->repeat, sc, &s, &err))
+			r->runs[rep] = s;
 	}
 	r->seconds = elapsed_s(t0);
 }
@@ -422,23 +470,25 @@ static void print_take(const take_report *tr, const opts *o)
 	       t->name, t->joints, t->np, t->npairs, t->nframes, tr->anchored, t->take_frames,
 	       t->scale);
 	printf("  recording check: %d of %d problems replayed with the retargeter's settings give "
-	       "its result bit for bit\n",
+	       "its objective to 1e-6\n",
 	       t->replay_identical, t->nframes);
-	printf("  references: %.1f s; retargeter as deployed (default options: 50 iterations, "
-	       "1000 on first frames and cuts, gtol 1e-6): median excess %.2e, %.1f iterations, median %.2f us, p99 %.2f us, "
-	       "max %.1f us; %d limb-repair re-solves not recorded\n",
-	       t->ref_seconds, tr->prod_med_ex, tr->prod_iters, tr->prod_med_us, tr->prod_p99_us,
+	printf("  references: %.1f s; retargeter as deployed (default options: %d iterations, "
+	       "%d on first frames and cuts, gtol %g, %g on those): median excess %.2e, %.1f "
+	       "iterations, median %.2f us, p99 %.2f us, max %.1f us (one pass); %d limb-repair "
+	       "re-solves not recorded\n",
+	       t->ref_seconds, t->nframes > 1 ? t->prod_cap[1] : t->prod_cap[0], t->prod_cap[0],
+	       t->nframes > 1 ? t->prod_gtol[1] : t->prod_gtol[0], t->prod_gtol[0], tr->prod_med_ex, tr->prod_iters, tr->prod_med_us, tr->prod_p99_us,
 	       tr->prod_max_us, t->resolves);
-	printf("  %-12s %-5s %6s %10s %9s %9s %9s %8s %8s %9s %6s %8s %8s\n", "solver", "obj",
+	printf("  %-15s %-5s %6s %10s %9s %9s %9s %8s %8s %9s %6s %8s %7s %8s\n", "solver", "obj",
 	       "budget", "med.excess", "median", "p99", "max", "setup", "solve", "first", "(budg)",
-	       "evals", "allocs");
-	printf("  %-12s %-5s %6s %10s %9s %9s %9s %8s %8s %9s %6s %8s %8s\n", "", "", "iter", "",
-	       "us", "us", "us", "us", "us", "us", "", "/frame", "/frame");
+	       "evals", "builds", "allocs");
+	printf("  %-15s %-5s %6s %10s %9s %9s %9s %8s %8s %9s %6s %8s %7s %8s\n", "", "", "iter", "",
+	       "us", "us", "us", "us", "us", "us", "", "/frame", "/frame", "/frame");
 	for (int i = 0; i < tr->nsr; i++) {
 		const solver_report *r = &tr->sr[i];
 		const run_stats *s = report_run(r);
 		if (r->error[0] && !s) {
-			printf("  %-12s failed: %s\n", r->s->name, r->error);
+			printf("  %-15s failed: %s\n", r->s->name, r->error);
 			continue;
 		}
 		if (!s)
@@ -452,10 +502,10 @@ static void print_take(const take_report *tr, const opts *o)
 		fmt_us(first, sizeof first, r->first_budget > 0 ? r->first_us : NAN);
 		snprintf(fb, sizeof fb, r->first_budget > 0 ? "%d" : "-", r->first_budget);
 		snprintf(al, sizeof al, isfinite(s->allocs) ? "%.1f" : "-", s->allocs);
-		printf("  %-12s %-5s %5d%s %10.2e %9s %9s %9s %8s %8s %9s %6s %8.1f %8s\n",
+		printf("  %-15s %-5s %5d%s %10.2e %9s %9s %9s %8s %8s %9s %6s %8.1f %7.3f %8s\n",
 		       r->s->name, r->s->objective == OBJ_ANCHORED ? "anch" : "eq5", s->budget,
 		       r->chosen < 0 ? "!" : r->loose ? "*" : " ", s->med_ex, med, p99, mx, setup, solve, first, fb,
-		       s->evals, al);
+		       s->evals, s->rebuilds, al);
 	}
 	/* Eq. 5 is not convex: from the same start a solver may end in a lower
 	 * minimum than the reference did. Say how often. */
@@ -577,13 +627,15 @@ static void json_run(FILE *f, const run_stats *s)
 	json_num(f, s->iters);
 	fprintf(f, ", \"evaluations_per_frame\": ");
 	json_num(f, s->evals);
+	fprintf(f, ", \"preconditioner_builds_per_frame\": ");
+	json_num(f, s->rebuilds);
 	fprintf(f, ", \"allocations_per_frame\": ");
 	json_num(f, s->allocs);
 	fprintf(f, ", \"frame0_us\": ");
 	json_num(f, s->f0_us);
 	fprintf(f, ", \"frame0_excess\": ");
 	json_num(f, s->f0_ex);
-	fprintf(f, ", \"failures\": %d}", s->failures);
+	fprintf(f, ", \"failures\": %d, \"timed_passes\": %d}", s->failures, s->repeat);
 }
 
 static int write_json(const char *path, const take_report *tr, int ntr, const opts *o,
@@ -610,6 +662,8 @@ static int write_json(const char *path, const take_report *tr, int ntr, const op
 		cpu, __builtin_cpu_supports("avx2") ? "true" : "false",
 		__builtin_cpu_supports("fma") ? "true" : "false",
 		__builtin_cpu_supports("avx512f") ? "true" : "false");
+	fprintf(f, "  \"solver_isa\": \"%s\",\n  \"timed_passes\": %d,\n",
+		rt_solver_isa_name(rt_solver_isa_best()), o->repeat);
 	fprintf(f, "  \"quick\": %s,\n  \"takes\": [\n", o->quick ? "true" : "false");
 	for (int i = 0; i < ntr; i++) {
 		const take_report *r = &tr[i];
@@ -789,7 +843,7 @@ static int parse_pos(const char *s, double *v)
 static int parse_args(int argc, char **argv, opts *o)
 {
 	enum { O_JSON = 256, O_PNG, O_QUICK, O_FRAMES, O_SYN, O_SCALE, O_SOLVERS, O_TARGET,
-	       O_FLOOR, O_REF, O_SECONDS, O_BUDGET, O_CPU };
+	       O_FLOOR, O_REF, O_SECONDS, O_BUDGET, O_CPU, O_REPEAT };
 	static const struct option lo[] = {
 		{"json", required_argument, 0, O_JSON},
 		{"png", required_argument, 0, O_PNG},
@@ -804,6 +858,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"max-seconds", required_argument, 0, O_SECONDS},
 		{"max-budget", required_argument, 0, O_BUDGET},
 		{"cpu", required_argument, 0, O_CPU},
+		{"repeat", required_argument, 0, O_REPEAT},
 		{"help", no_argument, 0, 'h'},
 		{0, 0, 0, 0},
 	};
@@ -815,6 +870,7 @@ static int parse_args(int argc, char **argv, opts *o)
 	o->ref_iters = 5000;
 	o->max_budget = 5000;
 	o->cpu = -1;
+	o->repeat = -1;
 	int c;
 	opterr = 0;
 	while ((c = getopt_long(argc, argv, "h", lo, NULL)) != -1) {
@@ -866,6 +922,10 @@ static int parse_args(int argc, char **argv, opts *o)
 			if (parse_int(optarg, 0, &o->cpu))
 				return bad("--cpu '%s': expected a CPU number", optarg);
 			break;
+		case O_REPEAT:
+			if (parse_int(optarg, 1, &o->repeat))
+				return bad("--repeat '%s': expected a count >= 1", optarg);
+			break;
 		case 'h':
 			fputs(usage_text, stdout);
 			exit(0);
@@ -882,15 +942,18 @@ static int parse_args(int argc, char **argv, opts *o)
 		o->synthetic = o->quick ? 6 : 240;
 	if (o->max_seconds < 0)
 		o->max_seconds = o->quick ? 2 : 60;
+	if (o->repeat < 0)
+		o->repeat = o->quick ? 1 : 5;
 	if (o->floor > o->target)
 		o->floor = o->target;
 	return 0;
 }
 
-static int solver_selected(const opts *o, const char *name)
+static int solver_selected(const opts *o, const bench_solver *sv)
 {
+	const char *name = sv->name;
 	if (!o->solvers)
-		return 1;
+		return !sv->optional;
 	const size_t n = strlen(name);
 	for (const char *p = o->solvers; *p;) {
 		const char *e = strchr(p, ',');
@@ -1011,12 +1074,20 @@ int main(int argc, char **argv)
 	char model[256];
 	cpu_model(model, sizeof model);
 	printf("retarget-bench: %s build; %s, pinned to CPU %d; CPU has avx2 %s, fma %s, "
-	       "avx512f %s; solvers:",
+	       "avx512f %s; rt_solver kernels: %s (chosen at run time; scalar%s compiled in); "
+	       "solvers:",
 	       RT_BENCH_BUILD_TYPE, model, cpu, __builtin_cpu_supports("avx2") ? "yes" : "no",
 	       __builtin_cpu_supports("fma") ? "yes" : "no",
-	       __builtin_cpu_supports("avx512f") ? "yes" : "no");
+	       __builtin_cpu_supports("avx512f") ? "yes" : "no",
+	       rt_solver_isa_name(rt_solver_isa_best()),
+#if defined(__x86_64__) && !defined(RT_SOLVER_SCALAR)
+	       ", avx2, avx512"
+#else
+	       " only"
+#endif
+	);
 	for (int i = 0; i < nall; i++)
-		if (solver_selected(&o, all[i].name))
+		if (solver_selected(&o, &all[i]))
 			printf(" %s", all[i].name);
 	printf("\n");
 	if (!bench_have_lbfgs())
@@ -1024,14 +1095,15 @@ int main(int argc, char **argv)
 	if (!bench_have_ceres())
 		printf("  (Ceres not found at configure time: skipped)\n");
 	for (int i = 0; i < nall; i++)
-		if (solver_selected(&o, all[i].name))
+		if (solver_selected(&o, &all[i]))
 			printf("  %-12s %s\n", all[i].name, all[i].what);
 	printf("Accuracy: per frame, relative excess (f - f_ref) / f_ref over a reference from "
 	       "the same start (our solver, %d iterations, gtol 0); reported: the smallest "
 	       "iteration budget with median excess <= %.0e ('!': not reached, best shown; '*': the "
 	       "time cap cut the budget's bisection short, an upper bound). "
-	       "Every solver's own stopping test is off: it runs its budget.\n",
-	       o.ref_iters, o.target);
+	       "Every solver's own stopping test is off: it runs its budget. Times: that budget "
+	       "run %d time%s from a fresh state, each frame's fastest.\n",
+	       o.ref_iters, o.target, o.repeat, o.repeat > 1 ? "s" : "");
 	fflush(stdout);
 
 	bench_record_opts ro = {o.scale, o.quick ? 20 : 0, o.frames};
@@ -1060,6 +1132,7 @@ int main(int argc, char **argv)
 
 		const bench_take *t = &r->t;
 		scratch sc;
+		sc.sink = 0;
 		sc.us = malloc(sizeof(double) * (size_t)t->nframes);
 		sc.ex = malloc(sizeof(double) * (size_t)t->nframes);
 		sc.setup = malloc(sizeof(double) * (size_t)t->nframes);
@@ -1071,7 +1144,7 @@ int main(int argc, char **argv)
 			return 1;
 		}
 		for (int k = 0; k < nall; k++) {
-			if (!solver_selected(&o, all[k].name))
+			if (!solver_selected(&o, &all[k]))
 				continue;
 			solver_report *s = &r->sr[r->nsr++];
 			s->s = &all[k];

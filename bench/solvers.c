@@ -34,7 +34,8 @@ typedef struct ours_state {
 	int anchored;
 } ours_state;
 
-static void *ours_create_(const bench_take *t, int precond, int anchored, rt_err *err)
+/* isa < 0: the solver's own choice (the best the CPU has) */
+static void *ours_create_(const bench_take *t, int precond, int anchored, int isa, rt_err *err)
 {
 	ours_state *o = calloc(1, sizeof *o);
 	if (!o) {
@@ -50,20 +51,38 @@ static void *ours_create_(const bench_take *t, int precond, int anchored, rt_err
 		free(o);
 		return NULL;
 	}
+	/* and with the retargeter's rebuild tolerances */
+	o->s.pre_tol = t->pre_tol;
+	o->s.pre_turn = t->pre_turn;
+	if (isa >= 0 && rt_solver_set_isa(&o->s, (rt_solver_isa)isa)) {
+		rt_err_set(err, RT_ERR_INVALID, "%s kernels not available on this CPU/build",
+			   rt_solver_isa_name((rt_solver_isa)isa));
+		rt_solver_free(&o->s);
+		free(o);
+		return NULL;
+	}
 	return o;
 }
 
 static void *ours_create(const bench_take *t, rt_err *err)
 {
-	return ours_create_(t, 1, 1, err);
+	return ours_create_(t, 1, 1, -1, err);
 }
 static void *ours_eq5_create(const bench_take *t, rt_err *err)
 {
-	return ours_create_(t, 1, 0, err);
+	return ours_create_(t, 1, 0, -1, err);
+}
+static void *ours_eq5_avx2_create(const bench_take *t, rt_err *err)
+{
+	return ours_create_(t, 1, 0, RT_ISA_AVX2, err);
+}
+static void *ours_eq5_scalar_create(const bench_take *t, rt_err *err)
+{
+	return ours_create_(t, 1, 0, RT_ISA_SCALAR, err);
 }
 static void *paper_create(const bench_take *t, rt_err *err)
 {
-	return ours_create_(t, 0, 0, err);
+	return ours_create_(t, 0, 0, -1, err);
 }
 
 static int ours_solve(void *state, const bench_take *t, int f, int budget, double (*x)[3],
@@ -85,6 +104,7 @@ static int ours_solve(void *state, const bench_take *t, int f, int budget, doubl
 	int rc = rt_solver_solve(&o->s, take_d(t, f), x, budget, 0.0, 0, &info);
 	r->iterations = info.iterations;
 	r->evaluations = info.evaluations;
+	r->rebuilds = info.rebuilds;
 	return rc;
 }
 
@@ -231,21 +251,25 @@ static void ce_destroy(void *state)
 /* ------------------------------------------------------------ the list */
 
 static const bench_solver solvers[] = {
-	{"ours", "rt_solver as the retargeter runs it: Laplacian-preconditioned spectral "
-		 "gradient + temporal anchor (objective: eq. 5 + anchor)",
-	 OBJ_ANCHORED, ours_create, ours_solve, ours_destroy},
+	{"ours", "rt_solver as the retargeter runs it: L-BFGS with the Gauss-Newton "
+		 "preconditioner + temporal anchor (objective: eq. 5 + anchor)",
+	 OBJ_ANCHORED, ours_create, ours_solve, ours_destroy, 0},
 	{"ours-eq5", "rt_solver, preconditioned, no anchor (objective: exactly eq. 5)", OBJ_EQ5,
-	 ours_eq5_create, ours_solve, ours_destroy},
+	 ours_eq5_create, ours_solve, ours_destroy, 0},
+	{"ours-eq5-avx2", "ours-eq5 with the AVX2 kernels forced", OBJ_EQ5, ours_eq5_avx2_create,
+	 ours_solve, ours_destroy, 1},
+	{"ours-eq5-scalar", "ours-eq5 with the portable scalar kernels forced", OBJ_EQ5,
+	 ours_eq5_scalar_create, ours_solve, ours_destroy, 1},
 	{"paper-spg", "the paper's method: plain spectral gradient + Zhang-Hager line search "
 		      "(rt_solver without preconditioner), eq. 5",
-	 OBJ_EQ5, paper_create, ours_solve, ours_destroy},
+	 OBJ_EQ5, paper_create, ours_solve, ours_destroy, 0},
 #ifdef RT_BENCH_HAVE_LBFGS
 	{"liblbfgs", "liblbfgs L-BFGS (m = 6, More-Thuente), analytic gradient (rt_stress), eq. 5",
-	 OBJ_EQ5, lb_create, lb_solve, lb_destroy},
+	 OBJ_EQ5, lb_create, lb_solve, lb_destroy, 0},
 #endif
 #ifdef RT_BENCH_HAVE_CERES
-	{"ceres-lm", NULL, OBJ_EQ5, ce_lm_create, ce_solve, ce_destroy},
-	{"ceres-lbfgs", NULL, OBJ_EQ5, ce_lbfgs_create, ce_solve, ce_destroy},
+	{"ceres-lm", NULL, OBJ_EQ5, ce_lm_create, ce_solve, ce_destroy, 0},
+	{"ceres-lbfgs", NULL, OBJ_EQ5, ce_lbfgs_create, ce_solve, ce_destroy, 0},
 #endif
 };
 

@@ -77,7 +77,9 @@ static const char usage_text[] =
 	"  -V, --version          print the version\n"
 	"\n"
 	"Files are written to a temporary name and renamed: a failure never leaves\n"
-	"half a file. Exit status: 0 ok, 2 bad input (nothing written), 1 failure.\n";
+	"half a file. Exit status: 0 ok, 2 bad input (nothing written), 1 failure.\n"
+	"Environment: RETARGETD_ISA=scalar|avx2|avx512 caps the solver's kernels\n"
+	"(default: the best this CPU has; the portable one solves to the same result).\n";
 
 typedef struct opts {
 	const char *src, *out, *target, *map, *stats;
@@ -530,6 +532,11 @@ int main(int argc, char **argv)
 		       o.ro.method == RT_METHOD_EDM ? "edm" : "rotations");
 		printf("  frames                             %d (%d joints, %d points, %d pairs)\n",
 		       nf, tgt.njoints, rig.np, rig.npairs);
+		if (o.ro.method == RT_METHOD_EDM)
+			printf("  solver                             %s, %s kernels\n",
+			       o.ro.precondition ? "fast (preconditioned L-BFGS)"
+						 : "paper (spectral gradient)",
+			       rt_solver_isa_name((rt_solver_isa)rt.solver.isa));
 		printf("  solve time per frame (us)          p50 %.1f  p99 %.1f  max %.1f\n",
 		       pct(t + 1, ns, 0.5), pct(t + 1, ns, 0.99), ns > 0 ? t[nf - 1] : 0.0);
 		printf("  first frame (us)                   %.1f\n", first);

@@ -30,6 +30,17 @@
  * jump (0.20 of the longest chain) from a 30 Hz Bandai kick (0.19). */
 #define RT_JUMP 3.0
 
+/* Cold solves (first frames, cuts) stop at gtol times this. Every later
+ * frame starts from where the cold solve ended, and at gtol itself it ends
+ * anywhere in a flat valley of the first frame's stress: measured on CMU
+ * 13_29, the AVX-512 and the portable kernels ended 4 degrees apart on a
+ * wrist with stresses 2.5e-5 apart. At 1e-3 x gtol they agree to 0.002
+ * degrees (every frame) for 70% more iterations on cold frames only. Our
+ * solver only: the paper's method is double precision on every
+ * instruction set, and its first frame is the paper's (1000 iterations at
+ * most, the same stop test as every frame). */
+#define RT_COLD_GTOL 1e-3
+
 /* The preconditioner is rebuilt (O(n^3)) only when a frame's weights have
  * moved more than this from the ones it was built with: it need not be
  * exact, the line search absorbs the difference, and rebuilding it every
@@ -154,12 +165,12 @@ static void frame_weights(rt_retargeter *r)
 /* One solve from r->x with the anchor as set, then alignment, root
  * placement and limb-flip repair (with a settling solve when a limb was
  * repaired). Accumulates into s. */
-static int solve_step(rt_retargeter *r, int iters, int64_t deadline,
+static int solve_step(rt_retargeter *r, int iters, double gtol, int64_t deadline,
 		      rt_frame_stats *s)
 {
 	const rt_rig *rig = r->rig;
 	rt_solve_info info;
-	int rc = rt_solver_solve(&r->solver, r->d, r->x, iters, r->opt.gtol,
+	int rc = rt_solver_solve(&r->solver, r->d, r->x, iters, gtol,
 				 deadline, &info);
 	if (rc)
 		return rc;
@@ -215,7 +226,8 @@ static int solve_cold(rt_retargeter *r, const double *src_frame,
 		}
 	}
 	rt_solver_set_anchor(&r->solver, NULL, 0);
-	return solve_step(r, r->opt.first_iters, deadline, s);
+	return solve_step(r, r->opt.first_iters,
+			  r->opt.gtol * (r->opt.precondition ? RT_COLD_GTOL : 1), deadline, s);
 }
 
 int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
@@ -298,7 +310,7 @@ int rt_retarget_solve_points(rt_retargeter *r, const double *src_frame, int64_t 
 					r->x[q][i] += rig->leg_ratio *
 						      (r->p[q][i] - r->p_prev[q][i]);
 		rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x, mu);
-		rc = solve_step(r, r->opt.iters, deadline, &s);
+		rc = solve_step(r, r->opt.iters, r->opt.gtol, deadline, &s);
 		/* a jump, relative to the previous frame and to the scale of
 		 * this one (stress / sum w d^2 below 1e-9 is converged in any
 		 * case) */

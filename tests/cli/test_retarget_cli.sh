@@ -46,6 +46,50 @@ fi
 "$bin" --version | grep -q "retarget" && ok "--version" || ko "--version"
 if "$bin" "$src" -o "$tmp/r.bvh" --report -q --budget-ms 0 | grep -q "close-pair error mean"; then
   ok "--report"; else ko "--report"; fi
+
+# --- the portable kernels solve to the same result -----------------------
+# RETARGETD_ISA=scalar (the fallback a CPU without AVX2 gets) against the
+# kernels this CPU picks, every channel of every frame: 0.01 degrees (or
+# units), 5x what was measured
+"$bin" "$src" -o "$tmp/best.bvh" --scale '*ForeArm=1.35' --budget-ms 0 -q --report >"$tmp/best.rep"
+RETARGETD_ISA=scalar "$bin" "$src" -o "$tmp/scalar.bvh" --scale '*ForeArm=1.35' --budget-ms 0 -q \
+  --report >"$tmp/scalar.rep"
+grep -q "scalar kernels" "$tmp/scalar.rep" && ok "RETARGETD_ISA=scalar: --report names the kernels" ||
+  ko "RETARGETD_ISA=scalar: --report names the kernels: $(grep solver "$tmp/scalar.rep")"
+if python3 - "$tmp/best.bvh" "$tmp/scalar.bvh" <<'PY'
+import sys
+def motion(p):
+    lines = open(p).read().split("\n")
+    i = next(k for k, l in enumerate(lines) if l.startswith("Frame Time"))
+    return [[float(x) for x in l.split()] for l in lines[i + 1:] if l.strip()]
+a, b = motion(sys.argv[1]), motion(sys.argv[2])
+assert len(a) == len(b) and a, "frame counts"
+d = max(abs(x - y) for fa, fb in zip(a, b) for x, y in zip(fa, fb))
+print("# best kernels vs scalar: max channel difference %.5f" % d)
+sys.exit(0 if d <= 0.01 else 1)
+PY
+then ok "portable kernels: same motion as $(awk '/^  solver/{print $(NF-1)}' "$tmp/best.rep")"
+else ko "portable kernels: same motion"; fi
+if "$bin" "$src" -o "$tmp/paper.bvh" --paper --report -q --budget-ms 0 | grep -q "paper (spectral gradient)"; then
+  ok "--paper: --report names the paper's solver"; else ko "--paper: --report names the paper's solver"; fi
+# the paper's method is not converged at its 50 iterations a frame, so
+# rounding steers it: the same positions only to within its convergence
+# error (measured 0.9% of the body height; allowed 2%)
+"$bin" "$src" -o "$tmp/paper.bvh" --scale '*ForeArm=1.35' --paper -q --budget-ms 0 --stats "$tmp/paper.jsonl"
+RETARGETD_ISA=scalar "$bin" "$src" -o "$tmp/paper-s.bvh" --scale '*ForeArm=1.35' --paper -q \
+  --budget-ms 0 --stats "$tmp/paper-s.jsonl"
+if python3 - "$tmp/paper.jsonl" "$tmp/paper-s.jsonl" <<'PY'
+import json, sys
+a = [json.loads(l)["positions"] for l in open(sys.argv[1])]
+b = [json.loads(l)["positions"] for l in open(sys.argv[2])]
+h = max(max(p[1] for p in f) - min(p[1] for p in f) for f in a)
+d = max(sum((x - y) ** 2 for x, y in zip(p, q)) ** 0.5
+        for fa, fb in zip(a, b) for p, q in zip(fa, fb))
+print("# --paper, best kernels vs scalar: max joint distance %.2f%% of the height" % (100 * d / h))
+sys.exit(0 if len(a) == len(b) and d <= 0.02 * h else 1)
+PY
+then ok "--paper: portable kernels within 2% of the body height"
+else ko "--paper: portable kernels within 2% of the body height"; fi
 # a simulated sensor suit: distances in, the comparison with positions out
 if "$bin" "$src" -o "$tmp/d.bvh" --scale '*ForeArm=1.35' --distances default --units cmu \
     --noise-mm 5 --dropout 0.1 --anchors default --report -q --budget-ms 0 >"$tmp/dist" 2>"$tmp/stderr" &&

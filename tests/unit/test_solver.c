@@ -734,71 +734,79 @@ static void assert_same_solve(int n, const double (*x1)[3], const double (*x2)[3
 	assert_memory_equal(&i1->stress, &i2->stress, sizeof i1->stress);
 }
 
-/* The first preconditioned step, computed independently: the SMACOF
- * (Guttman) transform, with an anchor term. With V = L(w) and r = |x_u -
- * x_v|, half the gradient of the objective is
- *
- *	h_u = sum_v w_uv (1 - d_uv / r) (x_u - x_v) + mu (x_u - a_u)
- *
- * (V X - B(X) X + mu (X - A), B the SMACOF matrix; a zero distance adds
- * nothing), and the step is X+ = X - (V + mu I + 11^T / n)^-1 h. With mu =
- * 0, h is mean-free, so this is X+ = V^+ B(X) X + centroid(X), the Guttman
- * transform. Gaussian elimination with partial pivoting, three right-hand
- * sides. a may be NULL (mu = 0). */
-static void guttman_step(int n, const double *w, const double *d, const double (*x)[3],
-                         const double (*a)[3], double mu, double (*out)[3])
+/* The preconditioner of rt_solver.h, built independently (n <=
+ * RT_SOLVER_GN_MAX): P = sum_{u<v} w_uv (e e^T + RT_SOLVER_GN_ISO I3) (x)
+ * (1_u - 1_v)(1_u - 1_v)^T + mu I + (11^T / n) (x) I3, e the unit vector
+ * from x_v to x_u, in coordinate-major order (row c n + u), and z = P^-1 g
+ * by Gaussian elimination with partial pivoting. */
+#define NMAX3 (3 * NMAX)
+static void gn_apply_ref(int n, const double *w, const double (*x)[3], double mu,
+                         const double (*g)[3], double (*z)[3])
 {
-	static double m[NMAX][NMAX + 3];
-	for (int u = 0; u < n; u++) {
-		for (int v = 0; v < n + 3; v++)
-			m[u][v] = v < n ? 1.0 / n : 0;
-		m[u][u] += mu;
-		for (int i = 0; i < 3 && mu > 0; i++)
-			m[u][n + i] += mu * (x[u][i] - a[u][i]);
-	}
+	static double m[NMAX3][NMAX3 + 1];
+	const int N = 3 * n;
+	for (int i = 0; i < N; i++)
+		for (int j = 0; j <= N; j++)
+			m[i][j] = 0;
+	for (int c = 0; c < 3; c++)
+		for (int u = 0; u < n; u++) {
+			for (int v = 0; v < n; v++)
+				m[c * n + u][c * n + v] += 1.0 / n;
+			m[c * n + u][c * n + u] += mu;
+			m[c * n + u][N] = g[u][c];
+		}
 	for (int u = 0; u < n; u++)
 		for (int v = u + 1; v < n; v++) {
-			int k = rt_pair_index(n, u, v);
-			m[u][u] += w[k];
-			m[v][v] += w[k];
-			m[u][v] -= w[k];
-			m[v][u] -= w[k];
-			double r = dist(x[u], x[v]);
-			if (!(r > 0))
-				continue;
-			double c = w[k] * (1 - d[k] / r);
-			for (int i = 0; i < 3; i++) {
-				m[u][n + i] += c * (x[u][i] - x[v][i]);
-				m[v][n + i] -= c * (x[u][i] - x[v][i]);
-			}
+			const double wk = w[rt_pair_index(n, u, v)];
+			double e[3], r = dist(x[u], x[v]);
+			for (int i = 0; i < 3; i++)
+				e[i] = r > 0 ? (x[u][i] - x[v][i]) / r : 0;
+			for (int c = 0; c < 3; c++)
+				for (int c2 = 0; c2 < 3; c2++) {
+					const double b = wk * (e[c] * e[c2] +
+					                       (c == c2) * (RT_SOLVER_GN_ISO + (r > 0 ? 0 : 1.0 / 3)));
+					m[c * n + u][c2 * n + u] += b;
+					m[c * n + v][c2 * n + v] += b;
+					m[c * n + u][c2 * n + v] -= b;
+					m[c * n + v][c2 * n + u] -= b;
+				}
 		}
-	for (int j = 0; j < n; j++) {
+	for (int j = 0; j < N; j++) {
 		int piv = j;
-		for (int i = j + 1; i < n; i++)
+		for (int i = j + 1; i < N; i++)
 			if (fabs(m[i][j]) > fabs(m[piv][j]))
 				piv = i;
 		assert_true(fabs(m[piv][j]) > 0);
-		for (int v = 0; v < n + 3; v++) {
+		for (int v = 0; v <= N; v++) {
 			double t = m[j][v];
 			m[j][v] = m[piv][v];
 			m[piv][v] = t;
 		}
-		for (int i = j + 1; i < n; i++) {
+		for (int i = j + 1; i < N; i++) {
 			double f = m[i][j] / m[j][j];
-			for (int v = j; v < n + 3; v++)
+			for (int v = j; v <= N; v++)
 				m[i][v] -= f * m[j][v];
 		}
 	}
-	for (int j = n - 1; j >= 0; j--)
-		for (int i = 0; i < 3; i++) {
-			double t = m[j][n + i];
-			for (int v = j + 1; v < n; v++)
-				t -= m[j][v] * out[v][i];
-			out[j][i] = t / m[j][j];
-		}
-	for (int u = 0; u < n; u++)
-		for (int i = 0; i < 3; i++)
-			out[u][i] = x[u][i] - out[u][i];
+	static double zz[NMAX3];
+	for (int j = N - 1; j >= 0; j--) {
+		double t = m[j][N];
+		for (int v = j + 1; v < N; v++)
+			t -= m[j][v] * zz[v];
+		zz[j] = t / m[j][j];
+	}
+	for (int c = 0; c < 3; c++)
+		for (int u = 0; u < n; u++)
+			z[u][c] = zz[c * n + u];
+}
+
+/* A preconditioned solver on the portable kernels: the exact (double)
+ * replays below are against it; the SIMD paths are compared with it in
+ * test_isa_agree. */
+static void init_scalar(rt_solver *s, int n, const double *w, double mu)
+{
+	init_solver(s, n, w, 1, mu);
+	assert_int_equal(rt_solver_set_isa(s, RT_ISA_SCALAR), 0);
 }
 
 /* Fewest iterations after which a fresh solver (preconditioned or not)
@@ -836,13 +844,11 @@ static int iters_to_stress(int n, const double *w, const double *d, const double
  * solver from the same start. Both are run to convergence (each with its
  * own stop test) and must recover the distances; the iteration counts are
  * compared at equal accuracy, the iterations needed to bring the stress
- * below 1e-18 of sum d^2. Per instance this is not a theorem: the spectral
- * steps are erratic, and about 3 % of random instances take a few more
- * iterations preconditioned (measured over 160 sets of six like these). So
- * the comparison is over the set: the preconditioned solver must be faster
- * on at least 4 of the 6 instances and take at most 90 % of the plain
- * solver's iterations in total (over those 160 sets: always >= 4 wins,
- * total ratio 0.75 on average, 0.87 at worst). */
+ * below 1e-18 of sum d^2. Per instance this is not a theorem, so the
+ * comparison is over the set: the preconditioned solver must be faster on
+ * at least 4 of the 6 instances and take at most 90 % of the plain
+ * solver's iterations in total (measured: faster on all six, about a fifth
+ * of the iterations). */
 static void precond_recover_edm(int n, uint64_t seed)
 {
 	static double p[NMAX][3], x0[NMAX][3], xa[NMAX][3], xb[NMAX][3], w[PMAX], d[PMAX];
@@ -948,13 +954,16 @@ static void test_anchor_zero_iters(void **state)
 			assert_int_equal(info.iterations, 0);
 			assert_int_equal(info.evaluations, 1);
 			assert_memory_equal(x, x0, sizeof x);
-			if (!(fabs(info.stress - f) <= 1e-12 * f))
+			/* single precision when an AVX-512 preconditioned solve
+			 * ended in its single-precision phase (rt_solver.h) */
+			const double tol = pre && s.isa == RT_ISA_AVX512 ? 1e-5 : 1e-12;
+			if (!(fabs(info.stress - f) <= tol * f))
 				fail_msg("n=%d pre=%d: anchored, 0 iterations: stress %.17g, "
 				         "expected eq. 5 %.17g",
 				         n, pre, info.stress, f);
 			rt_solver_set_anchor(&s, NULL, 0);
 			assert_int_equal(rt_solver_solve(&s, d, x, 0, 0, 0, &info), 0);
-			assert_true(fabs(info.stress - f) <= 1e-12 * f);
+			assert_true(fabs(info.stress - f) <= tol * f);
 			rt_solver_free(&s);
 		}
 
@@ -993,25 +1002,27 @@ static void test_anchor_zero_iters(void **state)
 			if (err > 1e-10 * scale)
 				fail_msg("n=%d r=%d (%s): first step off by %g (step %g)", n, r,
 				         anchored ? "anchored" : "no anchor", err, scale);
+			/* n = 2: one step solves it exactly; compare on the
+			 * problem's scale */
 			const double f1 = rt_stress(n, w, d, CX(x), NULL);
-			assert_true(fabs(info.stress - f1) <= 1e-12 * f1);
+			assert_true(fabs(info.stress - f1) <= 1e-12 * (f1 + f));
 		}
 	}
 }
 
 /* The line search on the anchored objective F = stress + mu |X - A|^2,
- * plain and preconditioned: with a much too long spectral step left in
- * s.lambda the first iteration backtracks (quadratic interpolation, as in
+ * plain: with a much too long spectral step left in s.lambda the first
+ * iteration backtracks (quadratic interpolation, as in
  * test_line_search_replay) and the stress-only trials must include the
- * anchor term. Replayed with rt_stress + anchor_term; the preconditioned
- * direction is M^-1 grad = 2 (X - X+) (guttman_step). */
+ * anchor term. Replayed with rt_stress + anchor_term. (The preconditioned
+ * line search: test_precond_line_search.) */
 static void test_anchor_line_search_replay(void **state)
 {
 	(void)state;
-	static double x0[NMAX][3], x[NMAX][3], xt[NMAX][3], xg[NMAX][3], g[NMAX][3],
-	    dir[NMAX][3], a[NMAX][3], w[PMAX], d[PMAX];
+	static double x0[NMAX][3], x[NMAX][3], xt[NMAX][3], g[NMAX][3], a[NMAX][3], w[PMAX],
+	    d[PMAX];
 	for (int trial = 0; trial < 8; trial++) {
-		const int n = 6 + 4 * trial, np = rt_npairs(n), pre = trial % 2;
+		const int n = 6 + 4 * trial, np = rt_npairs(n);
 		rng_seed(135 + trial);
 		rand_pose(n, x0, 1.0);
 		rand_pose(n, a, 1.0);
@@ -1024,23 +1035,15 @@ static void test_anchor_line_search_replay(void **state)
 		for (int u = 0; u < n; u++)
 			for (int i = 0; i < 3; i++)
 				g[u][i] += 2 * mu * (x0[u][i] - a[u][i]);
-		if (pre) {
-			guttman_step(n, w, d, CX(x0), CX(a), mu, xg);
-			for (int u = 0; u < n; u++)
-				for (int i = 0; i < 3; i++)
-					dir[u][i] = 2 * (x0[u][i] - xg[u][i]);
-		} else {
-			memcpy(dir, g, sizeof dir);
-		}
 		double gz = 0;
 		for (int u = 0; u < n; u++)
 			for (int i = 0; i < 3; i++)
-				gz += g[u][i] * dir[u][i];
+				gz += g[u][i] * g[u][i];
 
 		rt_solver s;
-		init_solver(&s, n, w, pre, pre ? mu : 0);
+		init_solver(&s, n, w, 0, 0);
 		rt_solver_set_anchor(&s, CX(a), mu);
-		const double lambda = (pre ? 8.0 : 8.0 / s.wscale) * (1 + trial);
+		const double lambda = 8.0 / s.wscale * (1 + trial);
 		s.lambda = lambda;
 
 		const double gd = -lambda * gz;
@@ -1049,7 +1052,7 @@ static void test_anchor_line_search_replay(void **state)
 		for (;;) {
 			for (int u = 0; u < n; u++)
 				for (int i = 0; i < 3; i++)
-					xt[u][i] = x0[u][i] + (-t * lambda) * dir[u][i];
+					xt[u][i] = x0[u][i] + (-t * lambda) * g[u][i];
 			ft = rt_stress(n, w, d, CX(xt), NULL) + anchor_term(n, CX(xt), CX(a), mu);
 			trials++;
 			if (ft <= F0 + 1e-4 * t * gd)
@@ -1067,12 +1070,11 @@ static void test_anchor_line_search_replay(void **state)
 		rt_solver_free(&s);
 		assert_int_equal(info.iterations, 1);
 		if (info.evaluations != 1 + trials + 1)
-			fail_msg("n=%d pre=%d: %d evaluations, replay: %d trials", n, pre,
-			         info.evaluations, trials);
+			fail_msg("n=%d: %d evaluations, replay: %d trials", n, info.evaluations,
+			         trials);
 		double err = max_abs_diff(n, CX(x), CX(xt)), scale = max_abs_diff(n, CX(x0), CX(xt));
 		if (err > 1e-9 * scale)
-			fail_msg("n=%d pre=%d: accepted point off by %g (step %g)", n, pre, err,
-			         scale);
+			fail_msg("n=%d: accepted point off by %g (step %g)", n, err, scale);
 		const double f1 = rt_stress(n, w, d, CX(x), NULL);
 		assert_true(fabs(info.stress - f1) <= 1e-12 * f1);
 	}
@@ -1123,54 +1125,75 @@ static void test_anchor_translation(void **state)
 	}
 }
 
-/* The preconditioned spectral step after the step x0 -> x1, computed
- * independently: lambda = s^T M s / s^T y with s = x1 - x0, y the change of
- * the objective's gradient (stress, plus 2 mu (x - a) when a is given), M =
- * L(w) + mu_pre I + 11^T/n, so s^T M s = sum_{u<v} w_uv |s_u - s_v|^2 +
- * mu_pre |s|^2 + |sum_u s_u|^2 / n. Returns 0 when s^T y <= 0. */
-static double pre_bb_step(int n, const double *w, const double *d, const double (*x0)[3],
-                          const double (*x1)[3], const double (*a)[3], double mu, double mu_pre)
+/* The preconditioned method's first step, replayed independently (on the
+ * portable kernels): the direction is -gamma P^-1 grad with gamma = 1/2
+ * (the Gauss-Newton step; P is half the Hessian), P at the start
+ * (gn_apply_ref), and the Armijo search from t = 1 backtracks by
+ * safeguarded quadratic interpolation until F(t) <= F + 1e-4 t g^T d, F
+ * the objective (with the anchor when there is one; P then has mu I).
+ * Random non-Euclidean targets, some zero weights, weights rescaled (the
+ * step is scale-free). The solver applies P^-1 in single precision: the
+ * accepted point agrees to 1e-3 of the step (measured: 2e-5 at worst). */
+static void precond_first_step(int n, const double *w, const double *d, const double (*x0)[3],
+                               const double (*a)[3], double mu, double mu_pre, int *backtracked)
 {
-	static double g0[NMAX][3], g1[NMAX][3];
-	rt_stress(n, w, d, x0, g0);
-	rt_stress(n, w, d, x1, g1);
-	double sms = 0, sty = 0, sum[3] = {0, 0, 0};
+	static double g[NMAX][3], z[NMAX][3], xt[NMAX][3], x[NMAX][3];
+	const double F0 = rt_stress(n, w, d, x0, g) + (a ? anchor_term(n, x0, a, mu) : 0);
+	if (a)
+		for (int u = 0; u < n; u++)
+			for (int i = 0; i < 3; i++)
+				g[u][i] += 2 * mu * (x0[u][i] - a[u][i]);
+	gn_apply_ref(n, w, x0, mu_pre, CX(g), z);
+	double gd = 0;
 	for (int u = 0; u < n; u++)
-		for (int i = 0; i < 3; i++) {
-			double su = x1[u][i] - x0[u][i], y = g1[u][i] - g0[u][i];
-			if (a)
-				y += 2 * mu * su;
-			sty += su * y;
-			sms += mu_pre * su * su;
-			sum[i] += su;
-		}
-	for (int i = 0; i < 3; i++)
-		sms += sum[i] * sum[i] / n;
-	for (int u = 0; u < n; u++)
-		for (int v = u + 1; v < n; v++) {
-			double e = 0;
-			for (int i = 0; i < 3; i++) {
-				double t = (x1[u][i] - x0[u][i]) - (x1[v][i] - x0[v][i]);
-				e += t * t;
-			}
-			sms += w[rt_pair_index(n, u, v)] * e;
-		}
-	return sty > 0 ? sms / sty : 0;
+		for (int i = 0; i < 3; i++)
+			gd -= 0.5 * g[u][i] * z[u][i];
+	assert_true(gd < 0);
+	double t = 1, ft;
+	int trials = 0;
+	for (;;) {
+		for (int u = 0; u < n; u++)
+			for (int i = 0; i < 3; i++)
+				xt[u][i] = x0[u][i] - t * 0.5 * z[u][i];
+		ft = rt_stress(n, w, d, CX(xt), NULL) + (a ? anchor_term(n, CX(xt), a, mu) : 0);
+		trials++;
+		if (ft <= F0 + 1e-4 * t * gd)
+			break;
+		double tq = -gd * t * t / (2 * (ft - F0 - t * gd));
+		tq = tq < 0.1 * t ? 0.1 * t : tq > 0.5 * t ? 0.5 * t : tq;
+		t = tq;
+		assert_true(trials < 20);
+	}
+	*backtracked += trials > 1;
+
+	rt_solver s;
+	rt_solve_info info;
+	init_scalar(&s, n, w, mu_pre);
+	if (a)
+		rt_solver_set_anchor(&s, a, mu);
+	memcpy(x, x0, (size_t)n * sizeof *x);
+	assert_int_equal(rt_solver_solve(&s, d, x, 1, 0, 0, &info), 0);
+	rt_solver_free(&s);
+	assert_int_equal(info.iterations, 1);
+	assert_int_equal(info.rebuilds, 1);
+	if (info.evaluations != 1 + trials + (trials > 1))
+		fail_msg("n=%d: %d evaluations, replay: %d trials", n, info.evaluations, trials);
+	const double err = max_abs_diff(n, CX(x), CX(xt)), step = max_abs_diff(n, CX(xt), x0);
+	if (!(err <= 1e-3 * step))
+		fail_msg("n=%d mu=%g: first step off by %g (step %g, t %g)", n, a ? mu : 0, err, step,
+		         t);
+	const double F1 = rt_stress(n, w, d, CX(x), NULL) + (a ? anchor_term(n, CX(x), a, mu) : 0);
+	assert_true(F1 < F0);
+	const double f1 = rt_stress(n, w, d, CX(x), NULL);
+	assert_true(fabs(info.stress - f1) <= 1e-12 * f1 + 1e-300);
 }
 
-/* The first preconditioned step (lambda = 1/2 with M = L(w) + 11^T/n) is
- * the Guttman transform, which cannot increase the stress, and the line
- * search takes it at t = 1 (one trial). Random non-Euclidean targets,
- * random starts, some zero weights; weights also rescaled (the step is
- * scale-free). With an anchor and the preconditioner built for its mu
- * (M = L + mu I + 11^T/n >= the majorizer's Hessian / 2) the first step
- * X - M^-1 grad / 2 is a majorization step too: the objective goes down. */
-static void test_precond_first_step_guttman(void **state)
+static void test_precond_first_step(void **state)
 {
 	(void)state;
-	static double x0[NMAX][3], x[NMAX][3], xg[NMAX][3], a[NMAX][3], w[PMAX], ws[PMAX],
-	    d[PMAX];
+	static double x0[NMAX][3], a[NMAX][3], w[PMAX], ws[PMAX], d[PMAX];
 	const double scales[] = {1.0, 1e-4, 1e4};
+	int backtracked = 0, runs = 0;
 	rng_seed(150);
 	for (int trial = 0; trial < 24; trial++) {
 		const int n = 3 + trial * 37 % 38, np = rt_npairs(n); /* 3 .. 40 */
@@ -1179,93 +1202,29 @@ static void test_precond_first_step_guttman(void **state)
 			d[k] = urand(0.05, 2.5);
 		}
 		rand_pose(n, x0, 1.0);
-		const double f0 = rt_stress(n, w, d, CX(x0), NULL);
-		guttman_step(n, w, d, CX(x0), NULL, 0, xg);
-		const double fg = rt_stress(n, w, d, CX(xg), NULL);
-		assert_true(fg <= f0); /* the majorization theorem, checked */
-		const double step = max_abs_diff(n, CX(xg), CX(x0));
-		assert_true(step > 0);
-
 		for (int sc = 0; sc < 3; sc++) {
 			for (int k = 0; k < np; k++)
 				ws[k] = w[k] * scales[sc];
-			rt_solver s;
-			rt_solve_info info;
-			init_solver(&s, n, ws, 1, 0);
-			memcpy(x, x0, sizeof x);
-			assert_int_equal(rt_solver_solve(&s, d, x, 1, 0, 0, &info), 0);
-			const double lam = s.lambda;
-			rt_solver_free(&s);
-			const double f1 = rt_stress(n, ws, d, CX(x), NULL);
-			/* the next step: the preconditioned Barzilai-Borwein step
-			 * (kept at 1/2 if s^T y <= 0) */
-			double bb = pre_bb_step(n, ws, d, CX(x0), CX(x), NULL, 0, 0);
-			if (bb == 0)
-				bb = 0.5;
-			if (!(fabs(lam - bb) <= 1e-9 * bb))
-				fail_msg("n=%d scale=%g: spectral step %.17g, expected s^T M s / "
-				         "s^T y = %.17g",
-				         n, scales[sc], lam, bb);
-			assert_int_equal(info.iterations, 1);
-			assert_int_equal(info.evaluations, 2); /* t = 1 accepted */
-			if (!(f1 <= f0 * scales[sc]))
-				fail_msg("n=%d scale=%g: first preconditioned step raised the "
-				         "stress: %.17g > %.17g",
-				         n, scales[sc], f1, f0 * scales[sc]);
-			assert_true(fabs(info.stress - f1) <= 1e-12 * f1 + 1e-300);
-			double e = max_abs_diff(n, CX(x), CX(xg));
-			if (e > 1e-8 * step)
-				fail_msg("n=%d scale=%g: first step is %g from the Guttman "
-				         "transform (step %g)",
-				         n, scales[sc], e, step);
+			precond_first_step(n, ws, d, CX(x0), NULL, 0, 0, &backtracked);
+			runs++;
 		}
-
 		/* anchored, preconditioner built for the anchor's mu */
 		const double mu = urand(0.05, 2.0);
 		rand_pose(n, a, 1.0);
-		const double F0 = f0 + anchor_term(n, CX(x0), CX(a), mu);
-		guttman_step(n, w, d, CX(x0), CX(a), mu, xg);
-		const double Fg = rt_stress(n, w, d, CX(xg), NULL) + anchor_term(n, CX(xg), CX(a), mu);
-		assert_true(Fg < F0);
-		const double astep = max_abs_diff(n, CX(xg), CX(x0));
-		rt_solver s;
-		rt_solve_info info;
-		init_solver(&s, n, w, 1, mu);
-		rt_solver_set_anchor(&s, CX(a), mu);
-		memcpy(x, x0, sizeof x);
-		assert_int_equal(rt_solver_solve(&s, d, x, 1, 0, 0, &info), 0);
-		const double lam = s.lambda;
-		rt_solver_free(&s);
-		assert_int_equal(info.iterations, 1);
-		assert_int_equal(info.evaluations, 2);
-		double bb = pre_bb_step(n, w, d, CX(x0), CX(x), CX(a), mu, mu);
-		if (bb == 0)
-			bb = 0.5;
-		if (!(fabs(lam - bb) <= 1e-9 * bb))
-			fail_msg("n=%d mu=%g: anchored spectral step %.17g, expected %.17g", n, mu,
-			         lam, bb);
-		const double F1 = rt_stress(n, w, d, CX(x), NULL) + anchor_term(n, CX(x), CX(a), mu);
-		if (!(F1 < F0))
-			fail_msg("n=%d: anchored first step: %.17g >= %.17g", n, F1, F0);
-		double e = max_abs_diff(n, CX(x), CX(xg));
-		if (e > 1e-8 * astep)
-			fail_msg("n=%d mu=%g: anchored first step is %g from X - M^-1 grad / 2 "
-			         "(step %g)",
-			         n, mu, e, astep);
-		/* eq. 5 alone at the returned X */
-		const double f1 = rt_stress(n, w, d, CX(x), NULL);
-		assert_true(fabs(info.stress - f1) <= 1e-12 * f1);
+		precond_first_step(n, w, d, CX(x0), CX(a), mu, mu, &backtracked);
+		runs++;
 	}
+	print_message("first preconditioned steps: %d of %d backtracked\n", backtracked, runs);
 }
 
-/* The preconditioned stop test (rt_solver.h): max_u |(M^-1 grad)_u| <=
- * gtol * dscale, grad the objective's gradient (with the anchor term),
- * M = L(w) + mu I + 11^T/n. M^-1 grad = 2 (X - X+) for the independently
- * computed first step X+ (guttman_step). */
+/* The preconditioned stop test (rt_solver.h): max_u |(P^-1 grad)_u| <=
+ * gtol * dscale, grad the objective's gradient (with the anchor term), P
+ * at X (gn_apply_ref). Single precision in the solver's P^-1: thresholds
+ * 1e-4 apart. */
 static void test_precond_stop_test(void **state)
 {
 	(void)state;
-	static double x[NMAX][3], xg[NMAX][3], a[NMAX][3], w[PMAX], d[PMAX];
+	static double x[NMAX][3], g[NMAX][3], z[NMAX][3], a[NMAX][3], w[PMAX], d[PMAX];
 	const int n = 17, np = rt_npairs(n);
 	rng_seed(155);
 	for (int anchored = 0; anchored < 2; anchored++) {
@@ -1278,21 +1237,21 @@ static void test_precond_stop_test(void **state)
 			dmax = fmax(dmax, d[k]);
 		}
 		const double mu = anchored ? 0.7 : 0;
-		guttman_step(n, w, d, CX(x), anchored ? CX(a) : NULL, mu, xg);
-		double zmax = 0;
-		for (int u = 0; u < n; u++) {
-			double e[3];
+		rt_stress(n, w, d, CX(x), g);
+		for (int u = 0; u < n && anchored; u++)
 			for (int i = 0; i < 3; i++)
-				e[i] = 2 * (x[u][i] - xg[u][i]);
-			zmax = fmax(zmax, sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]));
-		}
+				g[u][i] += 2 * mu * (x[u][i] - a[u][i]);
+		gn_apply_ref(n, w, CX(x), mu, CX(g), z);
+		double zmax = 0;
+		for (int u = 0; u < n; u++)
+			zmax = fmax(zmax, sqrt(z[u][0] * z[u][0] + z[u][1] * z[u][1] + z[u][2] * z[u][2]));
 		assert_true(zmax > 0);
 		const double gtol = zmax / dmax;
-		const double tols[] = {gtol * (1 + 1e-9), gtol * (1 - 1e-9), 2 * gtol};
+		const double tols[] = {gtol * (1 + 1e-4), gtol * (1 - 1e-4), 2 * gtol};
 		for (int t = 0; t < 3; t++) {
 			rt_solver s;
 			rt_solve_info info;
-			init_solver(&s, n, w, 1, mu);
+			init_scalar(&s, n, w, mu);
 			if (anchored)
 				rt_solver_set_anchor(&s, CX(a), mu);
 			assert_int_equal(rt_solver_solve(&s, d, x, t == 2 ? 100 : 0, tols[t], 0,
@@ -1305,6 +1264,35 @@ static void test_precond_stop_test(void **state)
 			assert_int_equal(info.iterations, 0);
 		}
 	}
+}
+
+/* The preconditioned line search, forced to backtrack: the preconditioner
+ * assumes no anchor (mu_pre = 0: the translations get the unit weight of
+ * 11^T / n) while the objective pulls towards an anchor shifted far away
+ * with mu = 5, so the first step moves the body five to ten times too far
+ * along the shift and the search must cut it back (the stress-only
+ * trials include the anchor). Replayed as in precond_first_step. */
+static void test_precond_line_search(void **state)
+{
+	(void)state;
+	static double x0[NMAX][3], a[NMAX][3], w[PMAX], d[PMAX];
+	int backtracked = 0, runs = 0;
+	for (int trial = 0; trial < 12; trial++) {
+		const int n = 5 + 3 * trial, np = rt_npairs(n);
+		rng_seed(170 + trial);
+		rand_pose(n, x0, 1.0);
+		for (int k = 0; k < np; k++) {
+			w[k] = urand(0.1, 2.0);
+			d[k] = urand(0.1, 2.0);
+		}
+		for (int u = 0; u < n; u++)
+			for (int i = 0; i < 3; i++)
+				a[u][i] = x0[u][i] + 3.0 * (i + 1);
+		precond_first_step(n, w, d, CX(x0), CX(a), 5.0, 0, &backtracked);
+		runs++;
+	}
+	print_message("misjudged anchors: %d of %d first steps backtracked\n", backtracked, runs);
+	assert_int_equal(backtracked, runs);
 }
 
 /* rt_solver_set_weights: bad weights are rejected and change nothing (the
@@ -1330,6 +1318,9 @@ static void test_set_weights(void **state)
 		for (int pre = 0; pre < 2; pre++) {
 			rt_solver s1, s2;
 			rt_solve_info i1, i2;
+			/* reported stress: single precision on the AVX-512
+			 * preconditioned path (rt_solver.h) */
+			const double stol = pre && rt_solver_isa_best() == RT_ISA_AVX512 ? 1e-5 : 1e-12;
 
 			/* rejected changes */
 			init_solver(&s1, n, w1, pre, 0);
@@ -1350,7 +1341,7 @@ static void test_set_weights(void **state)
 				assert_int_equal(rt_solver_solve(&s2, d, x2, 25, 0, 0, &i2), 0);
 				assert_same_solve(n, CX(x1), CX(x2), &i1, &i2);
 				assert_true(fabs(i1.stress - rt_stress(n, w1, d, CX(x1), NULL)) <=
-				            1e-12 * i1.stress);
+				            stol * i1.stress);
 			}
 			rt_solver_free(&s2);
 
@@ -1369,7 +1360,7 @@ static void test_set_weights(void **state)
 				assert_int_equal(rt_solver_solve(&s2, d, x2, 40, 0, 0, &i2), 0);
 				assert_same_solve(n, CX(x1), CX(x2), &i1, &i2);
 				assert_true(fabs(i1.stress - rt_stress(n, w2, d, CX(x1), NULL)) <=
-				            1e-12 * i1.stress);
+				            stol * i1.stress);
 			}
 			rt_solver_free(&s1);
 			rt_solver_free(&s2);
@@ -1601,6 +1592,322 @@ static void test_precond_off(void **state)
 	}
 }
 
+/* ------------------------------------------------------------ instruction sets */
+
+/* The instruction sets this CPU and build have, scalar first. */
+static int isa_list(rt_solver_isa *out)
+{
+	const rt_solver_isa all[] = {RT_ISA_SCALAR, RT_ISA_AVX2, RT_ISA_AVX512};
+	int k = 0;
+	rt_solver s;
+	static const double w1[1] = {1.0};
+	assert_int_equal(rt_solver_init(&s, 2, w1, NULL), 0);
+	for (int i = 0; i < 3; i++)
+		if (rt_solver_set_isa(&s, all[i]) == 0)
+			out[k++] = all[i];
+	rt_solver_free(&s);
+	return k;
+}
+
+/* Largest relative difference between the EDMs of two poses (the solution
+ * of an unanchored problem is defined up to a rigid motion). */
+static double edm_diff(int n, const double (*a)[3], const double (*b)[3])
+{
+	double e = 0;
+	for (int u = 0; u < n; u++)
+		for (int v = u + 1; v < n; v++) {
+			const double ra = dist(a[u], a[v]), rb = dist(b[u], b[v]);
+			e = fmax(e, fabs(ra - rb) / fmax(rb, 1e-12));
+		}
+	return e;
+}
+
+/* One problem on every instruction set: the same solution (to the
+ * tolerance the solves converge to) as the portable kernels. */
+static void isa_agree_tol(int n, const double *w, const double *d, const double (*x0)[3],
+                          const double (*a)[3], double mu, int pre, double gtol, double ptol,
+                          const char *what)
+{
+	static double xs[3][72][3];
+	rt_solver_isa isas[3];
+	const int ni = isa_list(isas);
+	rt_solve_info info[3];
+	double dd = 0;
+	for (int k = 0; k < rt_npairs(n); k++)
+		dd += w[k] * d[k] * d[k];
+	for (int i = 0; i < ni; i++) {
+		rt_solver s;
+		assert_int_equal(rt_solver_init(&s, n, w, NULL), 0);
+		assert_int_equal(rt_solver_set_isa(&s, isas[i]), 0);
+		if (pre)
+			assert_int_equal(rt_solver_precondition(&s, 1, mu, NULL), 0);
+		if (a)
+			rt_solver_set_anchor(&s, a, mu);
+		memcpy(xs[i], x0, (size_t)n * sizeof *x0);
+		assert_int_equal(rt_solver_solve(&s, d, xs[i], 5000, gtol, 0, &info[i]), 0);
+		rt_solver_free(&s);
+		assert_int_equal(info[i].converged, 1);
+		assert_true(all_finite(n, CX(xs[i])));
+	}
+	for (int i = 1; i < ni; i++) {
+		const double fs = rt_stress(n, w, d, CX(xs[0]), NULL),
+		             fi = rt_stress(n, w, d, CX(xs[i]), NULL);
+		const double e = a ? max_abs_diff(n, CX(xs[i]), CX(xs[0])) / pose_spread(n, x0)
+		                   : edm_diff(n, CX(xs[i]), CX(xs[0]));
+		print_message("%s n=%d %s vs scalar: %d vs %d iterations, stress %.3e relative, "
+		              "poses %.2e apart\n",
+		              what, n, rt_solver_isa_name(isas[i]), info[i].iterations,
+		              info[0].iterations, fabs(fi - fs) / dd, e);
+		if (!(fabs(fi - fs) <= 1e-9 * dd) || !(e <= ptol))
+			fail_msg("%s n=%d: %s ends elsewhere: stress %.17g vs %.17g, poses %g apart",
+			         what, n, rt_solver_isa_name(isas[i]), fi, fs, e);
+	}
+}
+
+static void isa_agree(int n, const double *w, const double *d, const double (*x0)[3],
+                      const double (*a)[3], double mu, int pre, double gtol, const char *what)
+{
+	isa_agree_tol(n, w, d, x0, a, mu, pre, gtol, 1e-5, what);
+}
+
+/* The same results from the portable kernels, AVX2 and AVX-512, plain
+ * and preconditioned, anchored or not: exact distances (the global
+ * minimum, any solver that converges finds it) and non-Euclidean ones
+ * (a local minimum: the same one from the same start), stiff bone-like
+ * pairs among soft ones as in the retargeter. */
+static void test_isa_agree(void **state)
+{
+	(void)state;
+	static double p[NMAX][3], x0[NMAX][3], a[NMAX][3], w[PMAX], d[PMAX];
+	for (int trial = 0; trial < 4; trial++) {
+		const int n = 12 + 9 * trial, np = rt_npairs(n); /* 12 .. 39 */
+		rng_seed(200 + trial);
+		rand_pose(n, p, 1.0);
+		pose_edm(n, CX(p), d);
+		for (int k = 0; k < np; k++)
+			w[k] = k % 5 == 0 ? 100 * urand(0.5, 1.0) : urand(0.05, 1.0);
+		perturb(n, CX(p), x0, 0.1 * pose_spread(n, CX(p)));
+		isa_agree(n, w, d, CX(x0), NULL, 0, 0, 1e-9, "exact, plain");
+		isa_agree(n, w, d, CX(x0), NULL, 0, 1, 1e-9, "exact, preconditioned");
+		for (int k = 0; k < np; k++)
+			d[k] *= urand(0.9, 1.1);
+		isa_agree(n, w, d, CX(x0), NULL, 0, 1, 1e-8, "non-Euclidean, preconditioned");
+		perturb(n, CX(p), a, 0.05);
+		isa_agree(n, w, d, CX(x0), CX(a), 10, 1, 1e-8, "non-Euclidean, anchored");
+		/* six decades between stiff and soft pairs: single precision
+		 * cannot factor P, the AVX-512 path factors it in double */
+		pose_edm(n, CX(p), d);
+		for (int k = 0; k < np; k++)
+			w[k] = k % 9 == 0 ? 1e4 : urand(0.001, 0.01);
+		/* (the soft pairs are weakly determined: poses agree to 1e-5) */
+		isa_agree_tol(n, w, d, CX(x0), NULL, 0, 1, 1e-9, 1e-4, "exact, stiff and soft");
+	}
+}
+
+/* More points than RT_SOLVER_GN_MAX: the Laplacian preconditioner. It
+ * recovers an exact EDM, on every instruction set. */
+static void test_laplacian_large(void **state)
+{
+	(void)state;
+	enum { N = RT_SOLVER_GN_MAX + 8, P = N * (N - 1) / 2 };
+	static double p[N][3], x0[N][3], x[N][3], w[P], d[P];
+	rng_seed(210);
+	rand_pose(N, p, 1.0);
+	pose_edm(N, CX(p), d);
+	for (int k = 0; k < P; k++)
+		w[k] = urand(0.1, 2.0);
+	perturb(N, CX(p), x0, 0.1 * pose_spread(N, CX(p)));
+	rt_solver s;
+	rt_solve_info info;
+	init_solver(&s, N, w, 1, 0);
+	assert_int_equal(s.pre_kind, 2);
+	memcpy(x, x0, sizeof x);
+	assert_int_equal(rt_solver_solve(&s, d, x, 2000, 1e-10, 0, &info), 0);
+	rt_solver_free(&s);
+	assert_int_equal(info.converged, 1);
+	const double e = edm_rel_err(N, CX(x), d);
+	print_message("n=%d (Laplacian): %d iterations, relative distance error %.2e\n", N,
+	              info.iterations, e);
+	assert_true(e <= 1e-6);
+	isa_agree(N, w, d, CX(x0), NULL, 0, 1, 1e-9, "Laplacian");
+}
+
+/* When the preconditioner is rebuilt (rt_solver.h): at the first solve;
+ * not again from the same pose, nor after a rotation by less than
+ * pre_turn, nor after weights moved less than pre_tol; again after
+ * rt_solver_forget, a rotation by 25 degrees, a point's weights doubled;
+ * always with pre_turn = 0 or (on a weight change) pre_tol = 0. On every
+ * instruction set (the AVX-512 path takes the turn test in its first
+ * evaluation). */
+static void test_precond_rebuilds(void **state)
+{
+	(void)state;
+	static double p[NMAX][3], x0[NMAX][3], xr[NMAX][3], x[NMAX][3], w[PMAX], w2[PMAX],
+	    d[PMAX];
+	const int n = 20, np = rt_npairs(n);
+	rt_solver_isa isas[3];
+	const int ni = isa_list(isas);
+	rng_seed(220);
+	rand_pose(n, p, 1.0);
+	pose_edm(n, CX(p), d);
+	for (int k = 0; k < np; k++)
+		w[k] = urand(0.2, 2.0);
+	perturb(n, CX(p), x0, 0.05);
+	for (int i = 0; i < ni; i++) {
+		rt_solver s;
+		rt_solve_info info;
+		init_solver(&s, n, w, 1, 0.5);
+		assert_int_equal(rt_solver_set_isa(&s, isas[i]), 0);
+		s.pre_tol = 0.25;
+		assert_true(s.pre_turn == rt_solver_pre_turn_default(n));
+#define SOLVE_FROM(X_, expect)                                                             \
+	do {                                                                                \
+		memcpy(x, (X_), sizeof x);                                                  \
+		assert_int_equal(rt_solver_solve(&s, d, x, 3, 0, 0, &info), 0);             \
+		if (info.rebuilds != (expect))                                              \
+			fail_msg("%s, line %d: %d rebuilds, expected %d",                   \
+			         rt_solver_isa_name(isas[i]), __LINE__, info.rebuilds, (expect)); \
+	} while (0)
+		SOLVE_FROM(x0, 1);
+		SOLVE_FROM(x0, 0);
+		rt_solver_forget(&s);
+		SOLVE_FROM(x0, 1);
+		/* rotations about z: sin^2 of the angle is the turn of every
+		 * pair not along z */
+		for (int deg = 1; deg <= 25; deg += 24) {
+			const double c = cos(deg * M_PI / 180), sn = sin(deg * M_PI / 180);
+			for (int u = 0; u < n; u++) {
+				xr[u][0] = c * x0[u][0] - sn * x0[u][1];
+				xr[u][1] = sn * x0[u][0] + c * x0[u][1];
+				xr[u][2] = x0[u][2];
+			}
+			SOLVE_FROM(xr, deg > 1);
+			SOLVE_FROM(x0, deg > 1); /* back: rebuilt again after the big one */
+		}
+		/* weights: 10% everywhere: kept; point 3's pairs doubled: rebuilt */
+		for (int k = 0; k < np; k++)
+			w2[k] = 1.1 * w[k];
+		assert_int_equal(rt_solver_set_weights(&s, w2), 0);
+		SOLVE_FROM(x0, 0);
+		for (int v = 0; v < n; v++)
+			if (v != 3)
+				w2[rt_pair_index(n, v < 3 ? v : 3, v < 3 ? 3 : v)] *= 2;
+		assert_int_equal(rt_solver_set_weights(&s, w2), 0);
+		SOLVE_FROM(x0, 1);
+		SOLVE_FROM(x0, 0);
+		/* the switches */
+		s.pre_turn = 0;
+		SOLVE_FROM(x0, 1);
+		SOLVE_FROM(x0, 1);
+		s.pre_turn = rt_solver_pre_turn_default(n);
+		s.pre_tol = 0;
+		assert_int_equal(rt_solver_set_weights(&s, w2), 0);
+		SOLVE_FROM(x0, 1);
+		SOLVE_FROM(x0, 0);
+#undef SOLVE_FROM
+		rt_solver_free(&s);
+	}
+}
+
+/* The distance-sensor input's weights: bones (a chain) always, a few
+ * measured pairs that drop out and come back from frame to frame, every
+ * other pair 0; anchored (the preconditioner built for mu > 0, so a
+ * momentarily disconnected graph is fine). Every frame is accepted, stays
+ * finite and does not raise the objective. (A weak pair dropping out next
+ * to stiff bones moves its points' weighted degree by far less than
+ * pre_tol: the preconditioner is kept.) */
+static void test_sparse_weights(void **state)
+{
+	(void)state;
+	static double p[NMAX][3], x[NMAX][3], a[NMAX][3], w[PMAX], d[PMAX];
+	const int n = 24, np = rt_npairs(n), nmeas = 12;
+	int meas[12][2];
+	rng_seed(230);
+	rand_pose(n, p, 1.0);
+	pose_edm(n, CX(p), d);
+	for (int m = 0; m < nmeas; m++) {
+		meas[m][0] = (int)(rng_next() % (uint64_t)(n - 2));
+		meas[m][1] = meas[m][0] + 2 + (int)(rng_next() % (uint64_t)(n - meas[m][0] - 2));
+	}
+	rt_solver_isa isas[3];
+	const int ni = isa_list(isas);
+	for (int i = 0; i < ni; i++) {
+		fill(np, w, 0);
+		for (int u = 0; u + 1 < n; u++)
+			w[rt_pair_index(n, u, u + 1)] = 100;
+		rt_solver s;
+		init_solver(&s, n, w, 1, 10);
+		assert_int_equal(rt_solver_set_isa(&s, isas[i]), 0);
+		s.pre_tol = 0.25;
+		perturb(n, CX(p), x, 0.1);
+		int drops = 0, drop_rebuilds = 0;
+		for (int frame = 0; frame < 40; frame++) {
+			int dropped = 0;
+			for (int m = 0; m < nmeas; m++) {
+				const int k = rt_pair_index(n, meas[m][0], meas[m][1]);
+				const int on = (frame + m) % 5 != 0;
+				dropped |= w[k] > 0 && !on;
+				w[k] = on ? urand(0.5, 1.0) : 0;
+			}
+			assert_int_equal(rt_solver_set_weights(&s, w), 0);
+			memcpy(a, x, sizeof a);
+			rt_solver_set_anchor(&s, CX(a), 10);
+			const double f0 = rt_stress(n, w, d, CX(x), NULL);
+			rt_solve_info info;
+			assert_int_equal(rt_solver_solve(&s, d, x, 10, 1e-6, 0, &info), 0);
+			assert_true(all_finite(n, CX(x)));
+			assert_true(rt_stress(n, w, d, CX(x), NULL) + anchor_term(n, CX(x), CX(a), 10) <=
+			            f0 * (1 + 1e-6) + 1e-12);
+			drops += dropped;
+			drop_rebuilds += dropped && info.rebuilds > 0;
+		}
+		print_message("%s: %d frames with a pair dropping out, %d rebuilt\n",
+		              rt_solver_isa_name(isas[i]), drops, drop_rebuilds);
+		assert_true(drops > 0);
+		rt_solver_free(&s);
+	}
+}
+
+/* rt_solver_isa_best / _name / _set_isa. */
+static void test_isa_api(void **state)
+{
+	(void)state;
+	assert_string_equal(rt_solver_isa_name(RT_ISA_SCALAR), "scalar");
+	assert_string_equal(rt_solver_isa_name(RT_ISA_AVX2), "avx2");
+	assert_string_equal(rt_solver_isa_name(RT_ISA_AVX512), "avx512");
+	assert_string_equal(rt_solver_isa_name((rt_solver_isa)7), "unknown");
+	static const double w[3] = {1, 1, 1};
+	rt_solver s;
+	assert_int_equal(rt_solver_init(&s, 3, w, NULL), 0);
+	assert_int_equal(s.isa, rt_solver_isa_best());
+	assert_int_equal(rt_solver_set_isa(&s, (rt_solver_isa)7), RT_ERR_INVALID);
+	assert_int_equal(rt_solver_set_isa(&s, RT_ISA_SCALAR), 0);
+	assert_int_equal(s.isa, RT_ISA_SCALAR);
+	assert_int_equal(rt_solver_set_isa(&s, rt_solver_isa_best()), 0);
+	assert_int_equal(rt_solver_set_isa(NULL, RT_ISA_SCALAR), RT_ERR_INVALID);
+	print_message("best instruction set here: %s\n", rt_solver_isa_name(rt_solver_isa_best()));
+	rt_solver_free(&s);
+
+	/* RETARGETD_ISA picks the kernels rt_solver_init starts with */
+	static const struct {
+		const char *env;
+		rt_solver_isa want;
+	} envs[] = {{"scalar", RT_ISA_SCALAR}, {"avx2", RT_ISA_AVX2}, {"avx512", RT_ISA_AVX512},
+		    {"sse9", (rt_solver_isa)-1}, {"", (rt_solver_isa)-1}};
+	for (size_t i = 0; i < sizeof envs / sizeof envs[0]; i++) {
+		setenv("RETARGETD_ISA", envs[i].env, 1);
+		rt_solver_isa want = envs[i].want;
+		if ((int)want < 0 || want > rt_solver_isa_best())
+			want = rt_solver_isa_best(); /* unknown, or not on this CPU */
+		assert_int_equal(rt_solver_isa_default(), want);
+		assert_int_equal(rt_solver_init(&s, 3, w, NULL), 0);
+		assert_int_equal(s.isa, want);
+		rt_solver_free(&s);
+	}
+	unsetenv("RETARGETD_ISA");
+	assert_int_equal(rt_solver_isa_default(), rt_solver_isa_best());
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -1623,11 +1930,17 @@ int main(void)
 	    cmocka_unit_test(test_anchor_zero_iters),
 	    cmocka_unit_test(test_anchor_line_search_replay),
 	    cmocka_unit_test(test_anchor_translation),
-	    cmocka_unit_test(test_precond_first_step_guttman),
+	    cmocka_unit_test(test_precond_first_step),
 	    cmocka_unit_test(test_precond_stop_test),
+	    cmocka_unit_test(test_precond_line_search),
 	    cmocka_unit_test(test_set_weights),
 	    cmocka_unit_test(test_precond_disconnected),
 	    cmocka_unit_test(test_precond_off),
+	    cmocka_unit_test(test_isa_api),
+	    cmocka_unit_test(test_isa_agree),
+	    cmocka_unit_test(test_laplacian_large),
+	    cmocka_unit_test(test_precond_rebuilds),
+	    cmocka_unit_test(test_sparse_weights),
 	};
 	return cmocka_run_group_tests(tests, NULL, NULL);
 }

@@ -16,14 +16,18 @@
 # slow under QEMU's software emulation (tens of ms a frame, the guest's one
 # CPU shared with the emulators): so each check lets only the suits it is
 # about stream (only SUIT...: the others pause, their devices still plugged
-# in and answering, as a suit that stops measuring).
+# in and answering, as a suit that stops measuring), and the frame budget
+# is 1 s instead of 5 ms: these checks are about the devices, and under
+# emulation a 5 ms deadline cuts every solve short (the preconditioner's
+# build alone takes longer), so the poses would say how fast QEMU is rather
+# than whether the measurements arrived intact.
 RDLOG=/tmp/retargetd.log
 
 section() { # NAME SERIAL
 	printf '\n[device %s]\nmatch = 1209:7650\nserial = %s\nskeleton = /opt/rt/data/wearer.bvh\nunits = cmu\nrate_hz = 5\n' "$1" "$2"
 }
 {
-	printf '[devices]\nrescan_ms = 500\n'
+	printf '[daemon]\nbudget_ms = 1000\n\n[devices]\nrescan_ms = 500\n'
 	section suit_uhid VM-UHID-1
 	section suit_usb VM-USBHID-1
 	section suit_vendor VM-VENDOR-1

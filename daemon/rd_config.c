@@ -18,6 +18,7 @@ void rd_cli_init(rd_cli *c)
 	c->max_subscribers = -1;
 	c->budget_ms = -1;
 	c->hold_ms = -1;
+	c->solver = -1;
 	c->log_level = -1;
 	c->busy_poll_us = -1;
 	c->sched_fifo = -1;
@@ -214,6 +215,13 @@ static int daemon_key(parse_ctx *p, const char *k, const char *v)
 	} else if (!strcmp(k, "hold_ms")) {
 		if (parse_double(v, 0, 10000, &c->hold_ms))
 			return fail(p, "[daemon] %s: '%s' is not a number in 0..10000", k, v);
+	} else if (!strcmp(k, "solver")) {
+		if (!strcmp(v, "fast"))
+			c->solver_paper = 0;
+		else if (!strcmp(v, "paper"))
+			c->solver_paper = 1;
+		else
+			return fail(p, "[daemon] %s: '%s' is not fast or paper", k, v);
 	} else if (!strcmp(k, "log_level")) {
 		int l = rd_log_parse_level(v);
 		if (l < 0)
@@ -399,6 +407,8 @@ int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err)
 		c->budget_ms = cli->budget_ms;
 	if (cli->hold_ms >= 0)
 		c->hold_ms = cli->hold_ms;
+	if (cli->solver >= 0)
+		c->solver_paper = cli->solver;
 	if (cli->log_level >= 0)
 		c->log_level = cli->log_level;
 	if (cli->busy_poll_us >= 0)

@@ -3,7 +3,7 @@
  *
  *   [daemon]          listen, control, max_subscribers, max_streams,
  *                     subscriber_timeout_ms, stream_timeout_ms, budget_ms,
- *                     hold_ms,
+ *                     hold_ms, solver (fast | paper),
  *                     log_level, source_rate, source_burst, busy_poll_us,
  *                     cpu_affinity, sched_fifo, mlockall (real-time knobs,
  *                     applied at start only)
@@ -58,6 +58,7 @@ typedef struct rd_config {
 	int stream_timeout_ms;
 	double budget_ms;
 	double hold_ms; /* distance streams: a pair missing keeps its value this long */
+	int solver_paper; /* 1: the paper's exact solver (rt_retarget_opts_paper) */
 	int log_level; /* rd_level */
 	int source_rate;  /* datagrams per second a source may send... */
 	int source_burst; /* ...and in a burst, before it is dropped */
@@ -84,6 +85,7 @@ typedef struct rd_cli {
 	int max_subscribers;
 	double budget_ms;
 	double hold_ms;
+	int solver; /* -1: not given, 0: fast, 1: paper */
 	int log_level;
 	int busy_poll_us;
 	const char *cpu_affinity;

@@ -67,8 +67,9 @@ static void status(rd_daemon *d, sbuf *b)
 	char ab[80];
 	sb_printf(b, "retargetd %s, pid %d, up %.1f s, listening on %s, control %s\n", RD_VERSION,
 		  (int)getpid(), ago_s(now, d->start_ns), d->listen_name, d->cfg.control);
-	sb_printf(b, "budget %.2f ms, distance hold %.0f ms, stream timeout %d ms, subscriber timeout %d ms, single-threaded\n",
-		  d->cfg.budget_ms, d->cfg.hold_ms, d->cfg.stream_timeout_ms,
+	sb_printf(b, "budget %.2f ms, solver %s (%s kernels), distance hold %.0f ms, stream timeout %d ms, subscriber timeout %d ms, single-threaded\n",
+		  d->cfg.budget_ms, d->cfg.solver_paper ? "paper" : "fast",
+		  rt_solver_isa_name(rt_solver_isa_default()), d->cfg.hold_ms, d->cfg.stream_timeout_ms,
 		  d->cfg.subscriber_timeout_ms);
 	sb_printf(b,
 		  "datagrams: %llu in (%llu batches, p50 %.0f p99 %.0f per batch), %llu out, %llu send errors\n",

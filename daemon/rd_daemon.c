@@ -210,9 +210,10 @@ int rd_daemon_run(rd_daemon *d)
 		off += w;
 	}
 	rd_log(RD_LOG_NOTICE,
-	       "retargetd %s listening on %s (UDP), control %s; default profile: %s%s%s; %d stream rules",
+	       "retargetd %s listening on %s (UDP), control %s; default profile: %s%s%s; %d stream rules; solver %s, %s kernels",
 	       RD_VERSION, d->listen_name, d->cfg.control, prof, p->nscales ? " (scaled)" : "", others,
-	       d->cfg.nrules);
+	       d->cfg.nrules, d->cfg.solver_paper ? "paper" : "fast",
+	       rt_solver_isa_name(rt_solver_isa_default()));
 	if (d->notify) {
 		d->status_ns = rt_now_ns();
 		notify_status(d, "READY=1\n");

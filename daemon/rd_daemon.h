@@ -130,6 +130,7 @@ typedef struct rd_stream {
 	/* the profile and rig */
 	char profile[RD_NAME_LEN];
 	uint64_t profile_fp;
+	int solver_paper; /* the rig was built with the paper's solver */
 	int rigged;
 	char rig_error[RT_ERR_LEN];
 	rt_rig rig;

@@ -333,6 +333,9 @@ static void rig_stream(rd_daemon *d, rd_stream *s)
 		goto fail;
 	rt_retarget_opts o;
 	rt_retarget_opts_default(&o);
+	if (d->cfg.solver_paper)
+		rt_retarget_opts_paper(&o);
+	s->solver_paper = d->cfg.solver_paper;
 	o.budget_ms = d->cfg.budget_ms;
 	o.hold_ms = d->cfg.hold_ms;
 	rc = rt_retargeter_init(&s->rt, &s->rig, &o, &err);
@@ -1285,14 +1288,20 @@ void rd_streams_reprofile(rd_daemon *d)
 		const rd_profile_def *def = rd_config_profile_for(&d->cfg, s->name);
 		const rd_profile *prof = rd_profiles_find(&d->profiles, def->name);
 		uint64_t fp = prof ? prof->fingerprint : 0;
-		if (!strcmp(def->name, s->profile) && fp == s->profile_fp) {
+		if (!strcmp(def->name, s->profile) && fp == s->profile_fp &&
+		    s->solver_paper == d->cfg.solver_paper) {
 			if (s->rigged) {
 				s->rt.opt.budget_ms = d->cfg.budget_ms;
 				s->rt.opt.hold_ms = d->cfg.hold_ms;
 			}
 			continue;
 		}
-		rd_log(RD_LOG_NOTICE, "stream %s: profile %s changed: new target", s->name, def->name);
+		if (s->solver_paper != d->cfg.solver_paper && fp == s->profile_fp)
+			rd_log(RD_LOG_NOTICE, "stream %s: solver now %s: cold start", s->name,
+			       d->cfg.solver_paper ? "paper" : "fast");
+		else
+			rd_log(RD_LOG_NOTICE, "stream %s: profile %s changed: new target", s->name,
+			       def->name);
 		forget_frames(s);
 		rig_stream(d, s);
 	}

@@ -4,7 +4,7 @@
  *             [--target TGT.bvh [--map MAP]] [--scale NAME=F]...
  *             [--budget-ms X] [--hold-ms X] [--max-subscribers N] [--log-level L]
  *             [--busy-poll-us N] [--cpu-affinity LIST] [--sched-fifo PRIO]
- *             [--mlockall]
+ *             [--mlockall] [--solver fast|paper] [--paper]
  *
  * Exit status: 0 after SIGTERM / SIGINT, 2 bad configuration or options,
  * 1 other failure (a socket that cannot be bound, ...).
@@ -48,6 +48,13 @@ static const char usage_text[] =
 	"      --hold-ms X        distance streams: a measured pair missing from a\n"
 	"                         frame keeps its last value this long (default 100)\n"
 	"      --max-subscribers N  (default 64)\n"
+	"Solver:\n"
+	"      --solver fast|paper  fast (default): L-BFGS preconditioned by the\n"
+	"                         pairs' Gauss-Newton matrix, temporal term, contact\n"
+	"                         weights (README \"Speed\"); paper: the paper's\n"
+	"                         exact method, plain spectral gradient with the\n"
+	"                         Zhang-Hager line search, eq. 5 weights only\n"
+	"      --paper            the same as --solver paper\n"
 	"      --log-level L      error, warning, notice, info (default), debug\n"
 	"      --busy-poll-us N   after each event, poll for N microseconds before\n"
 	"                         sleeping: a CPU for lower latency (default 0)\n"
@@ -66,6 +73,8 @@ static const char usage_text[] =
 	"\n"
 	"Signals: SIGTERM / SIGINT stop; SIGHUP re-reads the config (streams whose\n"
 	"profile did not change keep running untouched).\n"
+	"Environment: RETARGETD_ISA=scalar|avx2|avx512 caps the solver's kernels\n"
+	"(default: the best this CPU has; the portable one solves to the same result).\n"
 	"Exit status: 0 stopped by a signal, 2 bad options or configuration, 1 failure.\n";
 
 static int bad(const char *fmt, const char *a)
@@ -79,7 +88,7 @@ static int bad(const char *fmt, const char *a)
 static int parse_args(int argc, char **argv, rd_cli *c)
 {
 	enum { O_CONTROL = 256, O_BUDGET, O_MAXSUB, O_LOGLEVEL, O_BUSY, O_CPUS, O_FIFO, O_MLOCK,
-	       O_HOLD };
+	       O_HOLD, O_SOLVER, O_PAPER };
 	static const struct option lo[] = {
 		{"config", required_argument, 0, 'c'},
 		{"listen", required_argument, 0, 'l'},
@@ -89,6 +98,8 @@ static int parse_args(int argc, char **argv, rd_cli *c)
 		{"scale", required_argument, 0, 's'},
 		{"budget-ms", required_argument, 0, O_BUDGET},
 		{"hold-ms", required_argument, 0, O_HOLD},
+		{"solver", required_argument, 0, O_SOLVER},
+		{"paper", no_argument, 0, O_PAPER},
 		{"max-subscribers", required_argument, 0, O_MAXSUB},
 		{"log-level", required_argument, 0, O_LOGLEVEL},
 		{"busy-poll-us", required_argument, 0, O_BUSY},
@@ -132,6 +143,15 @@ static int parse_args(int argc, char **argv, rd_cli *c)
 			c->hold_ms = v;
 			break;
 		}
+		case O_SOLVER:
+			if (!strcmp(optarg, "fast"))
+				c->solver = 0;
+			else if (!strcmp(optarg, "paper"))
+				c->solver = 1;
+			else
+				return bad("--solver: '%s' is not fast or paper", optarg);
+			break;
+		case O_PAPER: c->solver = 1; break;
 		case O_MAXSUB: {
 			char *e;
 			errno = 0;

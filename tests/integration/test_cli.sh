@@ -199,6 +199,33 @@ fi
 check "[ $rc -eq 0 ]" "--target --map: recording = offline retarget from frame 60 on (1% of body height)"
 check "[ $(grep -c 'End Site' $tmp/tgt.bvh) -eq $(grep -c 'End Site' $tgt) ]" "--target: the target's End Sites are in the recording"
 stop_daemon
+
+# ------------------------------------------ the paper's solver: --paper
+# the same take through a daemon run with --paper, against the offline
+# tool's --paper: the flag reaches every stream's retargeter
+start_daemon --scale "$scale" --budget-ms 1000 --paper
+"$ctl" --control "$tmp/control" status > "$tmp/status"
+check "grep -q 'solver paper' $tmp/status" "--paper: retargetctl status says solver paper"
+"$sub" --from "127.0.0.1:$port" --record "$tmp/paper.bvh" --jsonl "$tmp/paper.jsonl" --timeout 1.5 -q &
+spid=$!
+sleep 0.3
+"$send" "$take" --to "127.0.0.1:$port" --stream paper --rate 240 -q
+wait $spid
+show paper
+if [ "$(counter stream.paper.drop.overrun)" -eq 0 ]; then
+  cp "$take" "$tmp/paper-input.bvh"
+else
+  "$tool" subset "$take" "$tmp/paper.jsonl" "$tmp/paper-input.bvh" > /dev/null
+fi
+"$offline" "$tmp/paper-input.bvh" -o "$tmp/paper-offline.bvh" --scale "$scale" --budget-ms 0 --paper -q
+"$offline" "$tmp/paper-input.bvh" -o "$tmp/fast-offline.bvh" --scale "$scale" --budget-ms 0 -q
+"$tool" bvhcmp "$tmp/paper-offline.bvh" "$tmp/paper.bvh" 0.01 60; rc=$?
+check "[ $rc -eq 0 ]" "--paper: recording = offline retarget --paper from frame 60 on (1% of body height)"
+"$tool" bvhcmp "$tmp/fast-offline.bvh" "$tmp/paper.bvh" 0.0001 60 > /dev/null; rc=$?
+check "[ $rc -ne 0 ]" "--paper: the recording is not the fast solver's"
+stop_daemon
+"$rd" --solver slow --control "$tmp/c1" 2> "$tmp/err"; rc=$?
+check "[ $rc -eq 2 ] && grep -q \"'slow' is not fast or paper\" $tmp/err" "--solver slow: exit 2, named"
 start_daemon
 
 # ------------------------------------------------ 10% lost, dup, reordered

@@ -86,16 +86,16 @@ static void config(void)
 	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "empty config: %s", err.msg);
 	RDT_CHECK(!strcmp(c.listen, "127.0.0.1:7650") && c.max_subscribers == 64 &&
 			  c.subscriber_timeout_ms == 3000 && c.stream_timeout_ms == 10000 &&
-			  c.budget_ms == 5 && c.hold_ms == 100 && c.nprofiles == 1 &&
+			  c.budget_ms == 5 && c.hold_ms == 100 && !c.solver_paper && c.nprofiles == 1 &&
 			  !c.profiles[0].target[0],
 		  "embedded defaults");
 
 	cli.config = write_tmp("# a comment\n[daemon]\nlisten = 127.0.0.1:9000\nbudget_ms = 4.5\n"
-			       "hold_ms = 250\nmax_subscribers = 8\nlog_level = debug\nbusy_poll_us = 500\n\n[profile long]\n"
+			       "hold_ms = 250\nsolver = paper\nmax_subscribers = 8\nlog_level = debug\nbusy_poll_us = 500\n\n[profile long]\n"
 			       "scale = LeftForeArm=1.5 RightForeArm=1.5\nscale = Head=0.9\n\n"
 			       "[profile default]\nscale = *Leg=1.1\n\n[stream a1]\nprofile = long\n");
 	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "a full config: %s", err.msg);
-	RDT_CHECK(!strcmp(c.listen, "127.0.0.1:9000") && c.budget_ms == 4.5 && c.hold_ms == 250 &&
+	RDT_CHECK(!strcmp(c.listen, "127.0.0.1:9000") && c.budget_ms == 4.5 && c.hold_ms == 250 && c.solver_paper &&
 			  c.max_subscribers == 8 && c.log_level == RD_LOG_DEBUG && c.busy_poll_us == 500,
 		  "[daemon] read");
 	const rd_profile_def *p = rd_config_profile_for(&c, "a1");
@@ -109,9 +109,10 @@ static void config(void)
 	cli.listen = "127.0.0.1:9100";
 	cli.budget_ms = 3;
 	cli.hold_ms = 0;
+	cli.solver = 0;
 	cli.scales[cli.nscales++] = "*ForeArm=1.35";
 	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "with flags: %s", err.msg);
-	RDT_CHECK(!strcmp(c.listen, "127.0.0.1:9100") && c.budget_ms == 3 && c.hold_ms == 0 &&
+	RDT_CHECK(!strcmp(c.listen, "127.0.0.1:9100") && c.budget_ms == 3 && c.hold_ms == 0 && !c.solver_paper &&
 			  c.profiles[0].nscales == 1 && !strcmp(c.profiles[0].scales[0], "*ForeArm=1.35"),
 		  "flags override the file");
 
@@ -122,6 +123,7 @@ static void config(void)
 		{"[daemon]\n\nmax_subscribers = many\n", ":3: [daemon] max_subscribers"},
 		{"[daemon]\nbudget_ms = 0\n", ":2: [daemon] budget_ms"},
 		{"[daemon]\nhold_ms = -1\n", ":2: [daemon] hold_ms"},
+		{"[daemon]\nsolver = slow\n", ":2: [daemon] solver: 'slow' is not fast or paper"},
 		{"[daemon]\nbusy_poll_us = -1\n", ":2: [daemon] busy_poll_us"},
 		{"[demon]\nx = 1\n", ":2: unknown section [demon]"},
 		{"[profile p]\nscale = Arm\n", ":2: [profile p] scale: 'Arm'"},

@@ -53,7 +53,7 @@ static const char usage_text[] =
 	"                         pairs' Gauss-Newton matrix, temporal term, contact\n"
 	"                         weights (README \"Speed\"); paper: the paper's\n"
 	"                         exact method, plain spectral gradient with the\n"
-	"                         Zhang-Hager line search, eq. 5 weights only\n"
+	"                         Zhang-Hager line search, eq. 6 weights only\n"
 	"      --paper            the same as --solver paper\n"
 	"      --log-level L      error, warning, notice, info (default), debug\n"
 	"      --busy-poll-us N   after each event, poll for N microseconds before\n"

@@ -220,12 +220,29 @@ static void scenario_served(void)
 	/* the target skeleton is the one positions get */
 	RDT_CHECK(D->target.hash == P->target.hash && D->target.njoints == P->target.njoints,
 		  "served: D's target skeleton is P's");
-	/* Z up: the Y-up stream's poses in Z-up axes, (x, y, z) -> (x, -z, y) */
-	double zw = 0;
-	int zn = 0;
+	/* Z up: the Y-up stream's poses in Z-up axes, (x, y, z) -> (x, -z, y),
+	 * on every frame both solved with the same history (a frame one of
+	 * them lost to an overrun gives it another warm start from then on:
+	 * a noisy solve may then end elsewhere, measured up to 12 cm); the
+	 * frames after, to a mean of 1 cm */
+	double zw = 0, zlate = 0;
+	int zn = 0, zl = 0, same = 1;
 	for (int f = 0; f < nf; f++) {
-		if (!D->got[f] || !Z->got[f])
+		if (!D->got[f] || !Z->got[f]) {
+			same &= D->got[f] == Z->got[f];
 			continue;
+		}
+		if (!same) {
+			double e = 0;
+			for (int j = 0; j < Z->njoints; j++) {
+				const float *a = D->pos[f][j], *b = Z->pos[f][j];
+				e += sqrt(pow(b[0] - a[0], 2) + pow(b[1] + a[2], 2) +
+					  pow(b[2] - a[1], 2));
+			}
+			zlate += e / Z->njoints;
+			zl++;
+			continue;
+		}
 		zn++;
 		double fw = 0;
 		for (int j = 0; j < Z->njoints; j++) {
@@ -239,9 +256,14 @@ static void scenario_served(void)
 				 Z->pos[f][0][2]);
 		zw = fmax(zw, fw);
 	}
-	rdt_note("served: Z up vs Y up: %d poses, max %.3g mm", zn, 1e3 * zw * CMU_M);
-	RDT_CHECK(zn >= nf / 2 && zw * CMU_M <= 1e-3,
-		  "served: the Z-up stream is not the Y-up one in Z-up axes (%.3g m)", zw * CMU_M);
+	rdt_note("served: Z up vs Y up: %d poses with the same history, max %.3g mm; %d after, "
+		 "mean %.3g mm",
+		 zn, 1e3 * zw * CMU_M, zl, zl ? 1e3 * zlate / zl * CMU_M : 0.0);
+	RDT_CHECK(zn + zl >= nf / 2 && zn >= 1 && zw * CMU_M <= 1e-3 &&
+			  (!zl || zlate / zl * CMU_M <= 0.01),
+		  "served: the Z-up stream is not the Y-up one in Z-up axes (%.3g m; %.3g m mean "
+		  "after a frame only one of them solved)",
+		  zw * CMU_M, zl ? zlate / zl * CMU_M : 0.0);
 	/* against positions, from frame 2 on (CMU's T-pose reference frame
 	 * and the jump out of it are cuts) */
 	int n1, n2, n3;
@@ -530,7 +552,9 @@ static void scenario_lossy(void)
 	for (int f = 0; f < nf; f++) {
 		rdt_sender_suit(&sl, &ul, f, 0, 0, &gl, (uint64_t)f, emit_faulty, &fl);
 		rdt_sender_suit(&sd, &ud, f, 0, 0, &gd, (uint64_t)f, NULL, NULL);
-		rdt_sub_pump(&u, 4);
+		/* the take's 120 Hz: at twice that a sanitized build on a
+		 * loaded machine overran the clean stream by 14% */
+		rdt_sub_pump(&u, 8);
 	}
 	/* the frame held back last goes out with nothing behind it */
 	if (fl.held_len)

@@ -15,7 +15,8 @@
  *               per Subscribe and nothing else
  *   cap         past max_subscribers: Error TOO_MANY_SUBSCRIBERS
  *   reload      SIGHUP with one profile changed: only that stream is
- *               rebuilt and its subscriber gets the new target skeleton
+ *               rebuilt and its subscriber gets the new target skeleton;
+ *               then with the solver changed: every stream is rebuilt
  *   retire      a silent stream is retired; its next frame is answered
  *               with an AnnounceRequest and it comes back
  *   daemon      the daemon restarts mid-stream: the sender re-announces
@@ -492,11 +493,11 @@ static void cap(void)
 
 /* ------------------------------------------------------------ reload */
 
-static void write_conf(const char *path, const char *b_scale)
+static void write_conf(const char *path, const char *b_scale, const char *solver)
 {
 	FILE *f = fopen(path, "w");
-	fprintf(f, "[daemon]\nsubscriber_timeout_ms = 3000\n\n[profile long]\nscale = %s\n\n"
-		   "[stream B]\nprofile = long\n", b_scale);
+	fprintf(f, "[daemon]\nsubscriber_timeout_ms = 3000\nsolver = %s\n\n[profile long]\nscale = %s\n\n"
+		   "[stream B]\nprofile = long\n", solver, b_scale);
 	fclose(f);
 }
 
@@ -504,7 +505,7 @@ static void reload(void)
 {
 	char conf[128];
 	snprintf(conf, sizeof conf, "/tmp/rdt-reload-%d.conf", (int)getpid());
-	write_conf(conf, "*ForeArm=1.2");
+	write_conf(conf, "*ForeArm=1.2", "fast");
 	const char *args[] = {"--config", conf, NULL};
 	scene s;
 	if (scene_start(&s, args)) {
@@ -521,7 +522,7 @@ static void reload(void)
 				   sb->target.offsets[lh][2])
 			  : 0;
 	int ta = sa ? sa->targets : 0, tb = sb ? sb->targets : 0;
-	write_conf(conf, "*ForeArm=1.5");
+	write_conf(conf, "*ForeArm=1.5", "fast");
 	rdt_daemon_signal(&s.d, SIGHUP);
 	for (int i = 120; i < 241; i++) {
 		rdt_sender_frame(&s.a, i, (uint64_t)i, rdt_now_ns(), NULL, NULL);
@@ -546,6 +547,20 @@ static void reload(void)
 		  "reload: A interrupted");
 	RDT_CHECK(C(&s, "stream.A.sessions") == 0, "reload: A reset");
 	check_b(&s, "reload");
+
+	/* a reload that changes only the solver: every stream gets a new
+	 * retargeter (a cold start), its subscribers keep their target */
+	write_conf(conf, "*ForeArm=1.5", "paper");
+	rdt_daemon_signal(&s.d, SIGHUP);
+	rdt_sub_pump(&s.u, 300);
+	char *st = rdt_control(&s.d, "status");
+	long long ra2 = C(&s, "stream.A.rebuilds"), rb2 = C(&s, "stream.B.rebuilds");
+	rdt_note("reload: solver = paper: rebuilds A %lld B %lld", ra2, rb2);
+	RDT_CHECK(C(&s, "reloads") == 2 && ra2 == ra + 1 && rb2 == rb + 1,
+		  "reload: solver = paper: rebuilds A %lld B %lld (reloads %lld)", ra2, rb2,
+		  C(&s, "reloads"));
+	RDT_CHECK(st && strstr(st, "solver paper"), "reload: status does not say solver paper");
+	free(st);
 	scene_stop(&s, "reload");
 	unlink(conf);
 }

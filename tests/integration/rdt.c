@@ -381,6 +381,39 @@ int rdt_sender_send_raw(rdt_sender *s, const void *buf, size_t len)
 		       : -1;
 }
 
+unsigned rdt_rnd100(unsigned *x)
+{
+	*x = *x * 1103515245u + 12345u;
+	return (*x >> 8) % 100;
+}
+
+int rdt_emit_faulty(void *ctx, const uint8_t *dg, size_t len)
+{
+	rdt_faulty *f = ctx;
+	unsigned r = rdt_rnd100(&f->seed);
+	if (r < 10) {
+		f->dropped++;
+		return 0;
+	}
+	if (r < 20 && !f->held_len) {
+		memcpy(f->held, dg, len);
+		f->held_len = len;
+		f->reordered++;
+		return 0;
+	}
+	rdt_sender_send_raw(f->s, dg, len);
+	f->sent++;
+	if (r < 30) {
+		rdt_sender_send_raw(f->s, dg, len);
+		f->duplicated++;
+	}
+	if (f->held_len && r >= 20) {
+		rdt_sender_send_raw(f->s, f->held, f->held_len);
+		f->held_len = 0;
+	}
+	return 0;
+}
+
 static int emit_send(void *ctx, const uint8_t *dg, size_t len)
 {
 	return rdt_sender_send_raw(ctx, dg, len);

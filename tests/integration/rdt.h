@@ -111,6 +111,21 @@ int rdt_sender_announce(rdt_sender *s);
 int rdt_sender_frame(rdt_sender *s, int f, uint64_t seq, int64_t capture_ns, rtw_emit_fn emit,
 		     void *ctx);
 int rdt_sender_send_raw(rdt_sender *s, const void *buf, size_t len);
+
+/* A lossy network between a sender and the daemon, as an emit callback for
+ * rdt_sender_frame / _distances / _suit (ctx: an rdt_faulty with s and
+ * seed set): of the datagrams, 10% dropped, 10% duplicated, 10% held back
+ * behind the next one. A datagram still held at the end is in held. */
+typedef struct rdt_faulty {
+	rdt_sender *s;
+	unsigned seed;
+	uint8_t held[RTW_MAX_DATAGRAM];
+	size_t held_len;
+	int dropped, duplicated, reordered, sent;
+} rdt_faulty;
+int rdt_emit_faulty(void *ctx, const uint8_t *dg, size_t len);
+/* The tests' reproducible random numbers: 0..99 from the LCG state x. */
+unsigned rdt_rnd100(unsigned *x);
 /* A distance frame of n pairs (node ids as announced: joint indices, or
  * RTW_ANCHOR_NODE + k for anchor k in b), split by pair range; parts as
  * rdt_sender_frame. */

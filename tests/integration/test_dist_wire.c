@@ -484,49 +484,6 @@ static void scenario_hostile(void)
 
 /* ------------------------------------------------------------- lossy */
 
-typedef struct faulty {
-	rdt_sender *s;
-	unsigned seed;
-	uint8_t held[RTW_MAX_DATAGRAM];
-	size_t held_len;
-	int dropped, duplicated, reordered, sent;
-} faulty;
-
-static unsigned rnd(unsigned *x)
-{
-	*x = *x * 1103515245u + 12345u;
-	return (*x >> 8) % 100;
-}
-
-/* 10% dropped, 10% duplicated, 10% held back behind the next datagram
- * (test_faults_wire.c) */
-static int emit_faulty(void *ctx, const uint8_t *dg, size_t len)
-{
-	faulty *f = ctx;
-	unsigned r = rnd(&f->seed);
-	if (r < 10) {
-		f->dropped++;
-		return 0;
-	}
-	if (r < 20 && !f->held_len) {
-		memcpy(f->held, dg, len);
-		f->held_len = len;
-		f->reordered++;
-		return 0;
-	}
-	rdt_sender_send_raw(f->s, dg, len);
-	f->sent++;
-	if (r < 30) {
-		rdt_sender_send_raw(f->s, dg, len);
-		f->duplicated++;
-	}
-	if (f->held_len && r >= 20) {
-		rdt_sender_send_raw(f->s, f->held, f->held_len);
-		f->held_len = 0;
-	}
-	return 0;
-}
-
 static void scenario_lossy(void)
 {
 	rdt_daemon d;
@@ -548,10 +505,10 @@ static void scenario_lossy(void)
 	rt_suit_rng gl, gd;
 	rt_suit_rng_seed(&gl, 11);
 	rt_suit_rng_seed(&gd, 11); /* the same measurements: L is D with losses */
-	faulty fl = {.s = &sl, .seed = 42};
+	rdt_faulty fl = {.s = &sl, .seed = 42};
 	const int nf = sd.bvh.nframes;
 	for (int f = 0; f < nf; f++) {
-		rdt_sender_suit(&sl, &ul, f, 0, 0, &gl, (uint64_t)f, emit_faulty, &fl);
+		rdt_sender_suit(&sl, &ul, f, 0, 0, &gl, (uint64_t)f, rdt_emit_faulty, &fl);
 		rdt_sender_suit(&sd, &ud, f, 0, 0, &gd, (uint64_t)f, NULL, NULL);
 		/* the take's 120 Hz: at twice that a sanitized build on a
 		 * loaded machine overran the clean stream by 14% */

@@ -109,48 +109,6 @@ static void check_b(scene *s, const char *what)
 
 /* ------------------------------------------------------------- lossy */
 
-typedef struct faulty {
-	rdt_sender *s;
-	unsigned seed;
-	uint8_t held[RTW_MAX_DATAGRAM];
-	size_t held_len;
-	int dropped, duplicated, reordered, sent;
-} faulty;
-
-static unsigned rnd(unsigned *x)
-{
-	*x = *x * 1103515245u + 12345u;
-	return (*x >> 8) % 100;
-}
-
-/* 10% dropped, 10% duplicated, 10% held back behind the next datagram */
-static int emit_faulty(void *ctx, const uint8_t *dg, size_t len)
-{
-	faulty *f = ctx;
-	unsigned r = rnd(&f->seed);
-	if (r < 10) {
-		f->dropped++;
-		return 0;
-	}
-	if (r < 20 && !f->held_len) {
-		memcpy(f->held, dg, len);
-		f->held_len = len;
-		f->reordered++;
-		return 0;
-	}
-	rdt_sender_send_raw(f->s, dg, len);
-	f->sent++;
-	if (r < 30) {
-		rdt_sender_send_raw(f->s, dg, len);
-		f->duplicated++;
-	}
-	if (f->held_len && r >= 20) {
-		rdt_sender_send_raw(f->s, f->held, f->held_len);
-		f->held_len = 0;
-	}
-	return 0;
-}
-
 static void lossy(void)
 {
 	scene s;
@@ -158,10 +116,10 @@ static void lossy(void)
 		RDT_CHECK(0, "lossy: start");
 		return;
 	}
-	faulty f = {.s = &s.a, .seed = 42};
+	rdt_faulty f = {.s = &s.a, .seed = 42};
 	int n = s.a.bvh.nframes;
 	for (int i = 0; i < n; i++) {
-		rdt_sender_frame(&s.a, i, (uint64_t)i, rdt_now_ns(), emit_faulty, &f);
+		rdt_sender_frame(&s.a, i, (uint64_t)i, rdt_now_ns(), rdt_emit_faulty, &f);
 		tick_b(&s, 4);
 	}
 	rdt_sub_pump(&s.u, 200);
@@ -321,14 +279,14 @@ static void flood(void)
 	for (int i = 0; i < 241; i++) {
 		rdt_sender_frame(&s.a, i, (uint64_t)i, rdt_now_ns(), NULL, NULL);
 		for (int k = 0; k < 60; k++, sent++) {
-			unsigned r = rnd(&seed);
-			size_t len = 1 + rnd(&seed) * 14;
+			unsigned r = rdt_rnd100(&seed);
+			size_t len = 1 + rdt_rnd100(&seed) * 14;
 			for (size_t b = 0; b < sizeof junk; b++)
-				junk[b] = (uint8_t)rnd(&seed);
+				junk[b] = (uint8_t)rdt_rnd100(&seed);
 			if (r < 40) { /* random bytes */
 				rdt_sender_send_raw(&g, junk, len);
 			} else if (r < 50) { /* oversized */
-				rdt_sender_send_raw(&g, junk, 1500 + rnd(&seed) * 5);
+				rdt_sender_send_raw(&g, junk, 1500 + rdt_rnd100(&seed) * 5);
 			} else if (r < 60) { /* a valid frame with another version */
 				uint8_t buf[RTW_MAX_DATAGRAM];
 				rtw_packet p;
@@ -353,7 +311,7 @@ static void flood(void)
 				rdt_sender_frame(&g, i, 200000 + (uint64_t)k, 0, NULL, NULL);
 				g.nann = keep;
 			} else if (r < 90) { /* a stream nobody announced */
-				snprintf(g.stream, sizeof g.stream, "ghost%u", rnd(&seed) % 4);
+				snprintf(g.stream, sizeof g.stream, "ghost%u", rdt_rnd100(&seed) % 4);
 				rdt_sender_frame(&g, i, (uint64_t)k, 0, NULL, NULL);
 				snprintf(g.stream, sizeof g.stream, "A");
 			} else { /* a Subscribe far too short to earn a Cookie */

@@ -1690,6 +1690,27 @@ RT_AVX512_FN static void inv_pack_f32(int n, const double *restrict r, float *re
 		}
 }
 
+/* a0..a3 += sum_{r < rows} x[r] * (the 16 floats at base + r stride), the
+ * rows dealt round the four accumulators (r mod 4; the tail into a0). Both
+ * triangular products of gn_apply_avx512. */
+RT_AVX512_FN RT_INLINE void f32_rows16(const float *restrict base, int stride,
+                                       const float *restrict x, int rows, __m512 *a0,
+                                       __m512 *a1, __m512 *a2, __m512 *a3)
+{
+	int r = 0;
+	for (; r + 4 <= rows; r += 4) {
+		*a0 = _mm512_fmadd_ps(_mm512_set1_ps(x[r]), _mm512_load_ps(base + r * stride), *a0);
+		*a1 = _mm512_fmadd_ps(_mm512_set1_ps(x[r + 1]),
+		                      _mm512_load_ps(base + (r + 1) * stride), *a1);
+		*a2 = _mm512_fmadd_ps(_mm512_set1_ps(x[r + 2]),
+		                      _mm512_load_ps(base + (r + 2) * stride), *a2);
+		*a3 = _mm512_fmadd_ps(_mm512_set1_ps(x[r + 3]),
+		                      _mm512_load_ps(base + (r + 3) * stride), *a3);
+	}
+	for (; r < rows; r++)
+		*a0 = _mm512_fmadd_ps(_mm512_set1_ps(x[r]), _mm512_load_ps(base + r * stride), *a0);
+}
+
 RT_AVX512_FN static void gn_apply_avx512(int n, int np, const int *restrict off,
                                          const float *restrict vf, const double *restrict g,
                                          double *restrict z, float *restrict gc,
@@ -1710,18 +1731,7 @@ RT_AVX512_FN static void gn_apply_avx512(int n, int np, const int *restrict off,
 			const float *restrict base = vf + off[16 * q] + 16 * (b - q);
 			const float *restrict gq = gc + 16 * q;
 			const int stride = 16 * (nbk - q), rows = N - 16 * q < 16 ? N - 16 * q : 16;
-			int r = 0;
-			for (; r + 4 <= rows; r += 4) {
-				a0 = _mm512_fmadd_ps(_mm512_set1_ps(gq[r]), _mm512_load_ps(base + r * stride), a0);
-				a1 = _mm512_fmadd_ps(_mm512_set1_ps(gq[r + 1]),
-				                     _mm512_load_ps(base + (r + 1) * stride), a1);
-				a2 = _mm512_fmadd_ps(_mm512_set1_ps(gq[r + 2]),
-				                     _mm512_load_ps(base + (r + 2) * stride), a2);
-				a3 = _mm512_fmadd_ps(_mm512_set1_ps(gq[r + 3]),
-				                     _mm512_load_ps(base + (r + 3) * stride), a3);
-			}
-			for (; r < rows; r++)
-				a0 = _mm512_fmadd_ps(_mm512_set1_ps(gq[r]), _mm512_load_ps(base + r * stride), a0);
+			f32_rows16(base, stride, gq, rows, &a0, &a1, &a2, &a3);
 		}
 		_mm512_store_ps(t + 16 * b, _mm512_add_ps(_mm512_add_ps(a0, a1), _mm512_add_ps(a2, a3)));
 	}
@@ -1734,18 +1744,7 @@ RT_AVX512_FN static void gn_apply_avx512(int n, int np, const int *restrict off,
 			const float *restrict base = vf + offc[16 * q] + 16 * b;
 			const float *restrict tq = t + 16 * q;
 			const int stride = 16 * (q + 1), cols = N - 16 * q < 16 ? N - 16 * q : 16;
-			int r = 0;
-			for (; r + 4 <= cols; r += 4) {
-				a0 = _mm512_fmadd_ps(_mm512_set1_ps(tq[r]), _mm512_load_ps(base + r * stride), a0);
-				a1 = _mm512_fmadd_ps(_mm512_set1_ps(tq[r + 1]),
-				                     _mm512_load_ps(base + (r + 1) * stride), a1);
-				a2 = _mm512_fmadd_ps(_mm512_set1_ps(tq[r + 2]),
-				                     _mm512_load_ps(base + (r + 2) * stride), a2);
-				a3 = _mm512_fmadd_ps(_mm512_set1_ps(tq[r + 3]),
-				                     _mm512_load_ps(base + (r + 3) * stride), a3);
-			}
-			for (; r < cols; r++)
-				a0 = _mm512_fmadd_ps(_mm512_set1_ps(tq[r]), _mm512_load_ps(base + r * stride), a0);
+			f32_rows16(base, stride, tq, cols, &a0, &a1, &a2, &a3);
 		}
 		_mm512_store_ps(gc + 16 * b, _mm512_add_ps(_mm512_add_ps(a0, a1), _mm512_add_ps(a2, a3)));
 	}

@@ -122,18 +122,18 @@ static int fail(parse_ctx *p, const char *fmt, const char *a, const char *b)
 	return 0;
 }
 
-static int parse_int(const char *v, long lo, long hi, int *out)
+int rd_parse_long(const char *v, long lo, long hi, long *out)
 {
 	char *e;
 	errno = 0;
 	long l = strtol(v, &e, 10);
 	if (!*v || *e || errno || l < lo || l > hi)
 		return -1;
-	*out = (int)l;
+	*out = l;
 	return 0;
 }
 
-static int parse_double(const char *v, double lo, double hi, double *out)
+int rd_parse_double(const char *v, double lo, double hi, double *out)
 {
 	char *e;
 	errno = 0;
@@ -141,6 +141,20 @@ static int parse_double(const char *v, double lo, double hi, double *out)
 	if (!*v || *e || errno || !isfinite(d) || d < lo || d > hi)
 		return -1;
 	*out = d;
+	return 0;
+}
+
+int rd_parse_solver(const char *v)
+{
+	return !strcmp(v, "fast") ? 0 : !strcmp(v, "paper") ? 1 : -1;
+}
+
+static int parse_int(const char *v, long lo, long hi, int *out)
+{
+	long l;
+	if (rd_parse_long(v, lo, hi, &l))
+		return -1;
+	*out = (int)l;
 	return 0;
 }
 
@@ -175,7 +189,7 @@ static int add_scales(parse_ctx *p, rd_profile_def *d, const char *v)
 	for (char *t = strtok_r(buf, " \t", &save); t; t = strtok_r(NULL, " \t", &save)) {
 		const char *eq = strrchr(t, '=');
 		double f;
-		if (!eq || eq == t || parse_double(eq + 1, 1e-9, 1e9, &f))
+		if (!eq || eq == t || rd_parse_double(eq + 1, 1e-9, 1e9, &f))
 			return fail(p, "[profile %s] scale: '%s' is not NAME=F with F > 0", d->name,
 				    t);
 		if (d->nscales >= RD_MAX_SCALES || strlen(t) >= RD_SCALE_LEN)
@@ -210,18 +224,16 @@ static int daemon_key(parse_ctx *p, const char *k, const char *v)
 		if (parse_int(v, 100, 86400000, &c->stream_timeout_ms))
 			return fail(p, "[daemon] %s: '%s' is not an integer in 100..86400000", k, v);
 	} else if (!strcmp(k, "budget_ms")) {
-		if (parse_double(v, 0.05, 1000, &c->budget_ms))
+		if (rd_parse_double(v, 0.05, 1000, &c->budget_ms))
 			return fail(p, "[daemon] %s: '%s' is not a number in 0.05..1000", k, v);
 	} else if (!strcmp(k, "hold_ms")) {
-		if (parse_double(v, 0, 10000, &c->hold_ms))
+		if (rd_parse_double(v, 0, 10000, &c->hold_ms))
 			return fail(p, "[daemon] %s: '%s' is not a number in 0..10000", k, v);
 	} else if (!strcmp(k, "solver")) {
-		if (!strcmp(v, "fast"))
-			c->solver_paper = 0;
-		else if (!strcmp(v, "paper"))
-			c->solver_paper = 1;
-		else
+		const int paper = rd_parse_solver(v);
+		if (paper < 0)
 			return fail(p, "[daemon] %s: '%s' is not fast or paper", k, v);
+		c->solver_paper = paper;
 	} else if (!strcmp(k, "log_level")) {
 		int l = rd_log_parse_level(v);
 		if (l < 0)

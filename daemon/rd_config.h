@@ -107,6 +107,13 @@ int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err);
 const rd_profile_def *rd_config_profile_for(const rd_config *c, const char *stream);
 const rd_profile_def *rd_config_find_profile(const rd_config *c, const char *name);
 
+/* A whole string as a decimal integer / a finite number in [lo, hi]
+ * (nothing before or after it): 0 and *out set, or -1 and *out untouched. */
+int rd_parse_long(const char *v, long lo, long hi, long *out);
+int rd_parse_double(const char *v, double lo, double hi, double *out);
+/* "fast" 0, "paper" 1 (rd_config.solver_paper), anything else -1. */
+int rd_parse_solver(const char *v);
+
 /* Parse a CPU list "0,2-3" into a cpu_set_t; -1 if malformed. */
 int rd_parse_cpus(const char *s, void *cpu_set);
 

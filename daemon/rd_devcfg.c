@@ -1,6 +1,5 @@
 #include "rd_devcfg.h"
 
-#include <errno.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -75,17 +74,6 @@ static int yesno(const char *v)
 	return -1;
 }
 
-static int parse_long(const char *v, long lo, long hi, long *out)
-{
-	char *e;
-	errno = 0;
-	long l = strtol(v, &e, 10);
-	if (!*v || *e || errno || l < lo || l > hi)
-		return -1;
-	*out = l;
-	return 0;
-}
-
 /* "1209:7650": exactly 1..4 hex digits each side. */
 static int parse_match(const char *v, uint16_t *vid, uint16_t *pid)
 {
@@ -136,7 +124,7 @@ int rd_devcfg_key(rd_devices_cfg *c, const char *section, const char *k, const c
 				            v);
 			c->enabled = y;
 		} else if (!strcmp(k, "rescan_ms")) {
-			if (parse_long(v, 100, 600000, &l))
+			if (rd_parse_long(v, 100, 600000, &l))
 				return fail(
 				    msg, cap,
 				    "[devices] rescan_ms: '%s' is not an integer in 100..600000",
@@ -211,7 +199,7 @@ int rd_devcfg_key(rd_devices_cfg *c, const char *section, const char *k, const c
 			return fail(msg, cap, "[%s] anchors: empty or longer than %d bytes",
 			            section, RD_DEV_ANCHORS_LEN - 1);
 	} else if (!strcmp(k, "rate_hz")) {
-		if (parse_long(v, 0, 65535, &l))
+		if (rd_parse_long(v, 0, 65535, &l))
 			return fail(msg, cap, "[%s] rate_hz: '%s' is not an integer in 0..65535",
 			            section, v);
 		d->rate_hz = (int)l;

@@ -9,11 +9,9 @@
  * Exit status: 0 after SIGTERM / SIGINT, 2 bad configuration or options,
  * 1 other failure (a socket that cannot be bound, ...).
  */
-#include <errno.h>
 #include <getopt.h>
 #include <sched.h>
 #include <limits.h>
-#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -125,47 +123,30 @@ static int parse_args(int argc, char **argv, rd_cli *c)
 				return bad("too many --scale options (at most 32)%s", "");
 			c->scales[c->nscales++] = optarg;
 			break;
-		case O_BUDGET: {
-			char *e;
-			errno = 0;
-			double v = strtod(optarg, &e);
-			if (!*optarg || *e || errno || !isfinite(v) || v < 0.05 || v > 1000)
+		case O_BUDGET:
+			if (rd_parse_double(optarg, 0.05, 1000, &c->budget_ms))
 				return bad("--budget-ms: '%s' is not a number in 0.05..1000", optarg);
-			c->budget_ms = v;
 			break;
-		}
-		case O_HOLD: {
-			char *e;
-			errno = 0;
-			double v = strtod(optarg, &e);
-			if (!*optarg || *e || errno || !isfinite(v) || v < 0 || v > 10000)
+		case O_HOLD:
+			if (rd_parse_double(optarg, 0, 10000, &c->hold_ms))
 				return bad("--hold-ms: '%s' is not a number in 0..10000", optarg);
-			c->hold_ms = v;
 			break;
-		}
 		case O_SOLVER:
-			if (!strcmp(optarg, "fast"))
-				c->solver = 0;
-			else if (!strcmp(optarg, "paper"))
-				c->solver = 1;
-			else
+			c->solver = rd_parse_solver(optarg);
+			if (c->solver < 0)
 				return bad("--solver: '%s' is not fast or paper", optarg);
 			break;
 		case O_PAPER: c->solver = 1; break;
 		case O_MAXSUB: {
-			char *e;
-			errno = 0;
-			long v = strtol(optarg, &e, 10);
-			if (!*optarg || *e || errno || v < 0 || v > 4096)
+			long v;
+			if (rd_parse_long(optarg, 0, 4096, &v))
 				return bad("--max-subscribers: '%s' is not an integer in 0..4096", optarg);
 			c->max_subscribers = (int)v;
 			break;
 		}
 		case O_BUSY: {
-			char *e;
-			errno = 0;
-			long v = strtol(optarg, &e, 10);
-			if (!*optarg || *e || errno || v < 0 || v > 1000000)
+			long v;
+			if (rd_parse_long(optarg, 0, 1000000, &v))
 				return bad("--busy-poll-us: '%s' is not an integer in 0..1000000", optarg);
 			c->busy_poll_us = (int)v;
 			break;
@@ -179,10 +160,8 @@ static int parse_args(int argc, char **argv, rd_cli *c)
 			break;
 		}
 		case O_FIFO: {
-			char *e;
-			errno = 0;
-			long v = strtol(optarg, &e, 10);
-			if (!*optarg || *e || errno || v < 1 || v > 99)
+			long v;
+			if (rd_parse_long(optarg, 1, 99, &v))
 				return bad("--sched-fifo: '%s' is not an integer in 1..99", optarg);
 			c->sched_fifo = (int)v;
 			break;

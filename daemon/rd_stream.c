@@ -725,31 +725,46 @@ static void drop(rd_daemon *d, rd_stream *s, rd_drop why)
 			  rd_drop_name(why));
 }
 
+/* The stream a frame or distance frame (what) names, counted as one more
+ * datagram of it; or NULL when it cannot be taken: an unannounced stream
+ * (counted, and its sender asked to announce), an older session's frame,
+ * or a restarted sender or new skeleton whose announcement has not come
+ * (yet): frames wait for it (PROTOCOL.md 2). */
+static rd_stream *frame_stream(rd_daemon *d, const char *what, const char *stream,
+			       uint64_t session, uint32_t skeleton_hash,
+			       const struct sockaddr_storage *from, socklen_t flen, int64_t rx_ns,
+			       size_t dlen)
+{
+	rd_stream *s = rd_stream_find(d, stream);
+	if (!s) {
+		d->bad[RD_BAD_UNANNOUNCED]++;
+		rd_log_rl(&d->rl_stream, RD_LOG_NOTICE,
+			  "%s of unannounced stream %s: asking its sender to announce", what, stream);
+		request_announce(d, stream, from, flen, rx_ns, dlen);
+		return NULL;
+	}
+	s->datagrams++;
+	if (session != s->session && old_session(s, session)) {
+		drop(d, s, RD_DROP_STALE_SESSION);
+		return NULL;
+	}
+	if (session != s->session || skeleton_hash != s->src_hash) {
+		drop(d, s, RD_DROP_NOT_ANNOUNCED);
+		if (!(s->local && s->attached)) /* whose name a device holds */
+			request_announce(d, s->name, from, flen, rx_ns, dlen);
+		return NULL;
+	}
+	return s;
+}
+
 void rd_stream_on_frame(rd_daemon *d, const rtw_packet *p, const struct sockaddr_storage *from,
 			socklen_t flen, int64_t rx_ns, size_t dlen)
 {
 	const Retargetd__V1__Frame *f = p->frame;
-	rd_stream *s = rd_stream_find(d, f->stream);
-	if (!s) {
-		d->bad[RD_BAD_UNANNOUNCED]++;
-		rd_log_rl(&d->rl_stream, RD_LOG_NOTICE,
-			  "frame of unannounced stream %s: asking its sender to announce", f->stream);
-		request_announce(d, f->stream, from, flen, rx_ns, dlen);
+	rd_stream *s = frame_stream(d, "frame", f->stream, f->session, f->skeleton_hash, from, flen,
+				    rx_ns, dlen);
+	if (!s)
 		return;
-	}
-	s->datagrams++;
-	if (f->session != s->session && old_session(s, f->session)) {
-		drop(d, s, RD_DROP_STALE_SESSION);
-		return;
-	}
-	if (f->session != s->session || f->skeleton_hash != s->src_hash) {
-		/* a restarted sender, or a new skeleton, whose announcement
-		 * has not come (yet): frames wait for it (PROTOCOL.md 2) */
-		drop(d, s, RD_DROP_NOT_ANNOUNCED);
-		if (!(s->local && s->attached)) /* whose name a device holds */
-		request_announce(d, s->name, from, flen, rx_ns, dlen);
-		return;
-	}
 	s->last_rx_ns = rx_ns;
 	if ((int)f->njoints != s->ann_njoints) {
 		drop(d, s, RD_DROP_JOINTS);
@@ -888,26 +903,10 @@ void rd_stream_on_distances(rd_daemon *d, const rtw_packet *p, const struct sock
 			    socklen_t flen, int64_t rx_ns, size_t dlen)
 {
 	const Retargetd__V1__DistanceFrame *f = p->distances;
-	rd_stream *s = rd_stream_find(d, f->stream);
-	if (!s) {
-		d->bad[RD_BAD_UNANNOUNCED]++;
-		rd_log_rl(&d->rl_stream, RD_LOG_NOTICE,
-			  "distances of unannounced stream %s: asking its sender to announce",
-			  f->stream);
-		request_announce(d, f->stream, from, flen, rx_ns, dlen);
+	rd_stream *s = frame_stream(d, "distances", f->stream, f->session, f->skeleton_hash, from,
+				    flen, rx_ns, dlen);
+	if (!s)
 		return;
-	}
-	s->datagrams++;
-	if (f->session != s->session && old_session(s, f->session)) {
-		drop(d, s, RD_DROP_STALE_SESSION);
-		return;
-	}
-	if (f->session != s->session || f->skeleton_hash != s->src_hash) {
-		drop(d, s, RD_DROP_NOT_ANNOUNCED);
-		if (!(s->local && s->attached))
-			request_announce(d, s->name, from, flen, rx_ns, dlen);
-		return;
-	}
 	s->last_rx_ns = rx_ns;
 	if (!s->rigged) {
 		drop(d, s, RD_DROP_NO_RIG);

@@ -53,44 +53,8 @@ cleanup() { # KEEP=1 in the environment keeps the recordings
 }
 trap cleanup EXIT
 
-ok() { echo "ok   $*"; }
-bad() { echo "FAIL $*"; fails=$((fails + 1)); }
-check() { # CONDITION DESCRIPTION
-  if eval "$1"; then ok "$2"; else bad "$2 [$1]"; fi
-}
-counter() { "$ctl" --control "$tmp/control" counters | awk -v k="$1" '$1 == k { print $2 }'; }
-lines() { [ -f "$1" ] && grep -c . "$1" || echo 0; }
-# served STREAM SENT JSONL: every frame in, out + overrun = in (overrun at
-# most 10%: a loaded machine), no other drop, every pose published recorded
-served() {
-  local s=$1 n=$2 j=$3 in out ov other
-  in=$(counter stream.$s.frames_in) out=$(counter stream.$s.frames_out)
-  ov=$(counter stream.$s.drop.overrun)
-  other=$("$ctl" --control "$tmp/control" counters | grep "^stream\.$s\.drop\." |
-    grep -v overrun | awk '{ t += $2 } END { print t + 0 }')
-  [ "${in:-0}" -eq "$n" ] && [ $((out + ov)) -eq "$in" ] && [ $((ov * 10)) -le "$n" ] &&
-    [ "$other" -eq 0 ] && [ "$(lines "$j")" -eq "$out" ]
-}
-show() { # STREAM: its counters on one line, for the log
-  echo "# $1: $("$ctl" --control "$tmp/control" counters | grep "^stream\.$1\." | grep -v ' 0$' |
-    sed "s/^stream\.$1\.//" | tr '\n' ' ')"
-}
+. "$(dirname "$0")/cli_lib.sh"
 hierarchy() { sed '/^MOTION/,$d' "$1"; }
-
-start_daemon() { # ARGS...
-  port=$("$tool" port)
-  : > "$tmp/empty.conf"
-  "$rd" --config "$tmp/empty.conf" --listen "127.0.0.1:$port" --control "$tmp/control" "$@" \
-    2>> "$tmp/retargetd.log" &
-  dpid=$!
-  for _ in $(seq 100); do [ -S "$tmp/control" ] && return 0; sleep 0.05; done
-  bad "retargetd did not start"; cat "$tmp/retargetd.log"; exit 1
-}
-
-stop_daemon() {
-  kill -TERM "$dpid"; wait "$dpid"; local rc=$?; dpid=
-  check "[ $rc -eq 0 ]" "retargetd stops cleanly on SIGTERM (exit $rc)"
-}
 
 # ------------------------------------------------- retarget-send's options
 "$send" --help > "$tmp/help"

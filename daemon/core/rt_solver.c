@@ -2505,8 +2505,12 @@ RT_INLINE int solve_qn(rt_solver *s, const double *d, int max_iters, double gtol
 			ft->c[c] = m / n;
 		}
 	}
-#define QN_FG(T_, H_)                                                                      	((lowp ? eval_fg_f32(ft, n, np, (T_), (H_)) : eval_fg(isa, n, np, w, d, (T_), (H_))) +    	 (mu > 0 ? anchor_fg(n, np, mu, A, (T_), (H_)) : 0))
-#define QN_F(T_)                                                                           	((lowp ? eval_f_f32(ft, n, np, (T_)) : eval_f(isa, n, np, w, d, (T_))) +                  	 (mu > 0 ? anchor_fg(n, np, mu, A, (T_), NULL) : 0))
+#define QN_FG(T_, H_)                                                                          \
+	((lowp ? eval_fg_f32(ft, n, np, (T_), (H_)) : eval_fg(isa, n, np, w, d, (T_), (H_))) + \
+	 (mu > 0 ? anchor_fg(n, np, mu, A, (T_), (H_)) : 0))
+#define QN_F(T_)                                                                 \
+	((lowp ? eval_f_f32(ft, n, np, (T_)) : eval_f(isa, n, np, w, d, (T_))) + \
+	 (mu > 0 ? anchor_fg(n, np, mu, A, (T_), NULL) : 0))
 #define QN_EQ5(T_) (lowp ? eval_f_f32(ft, n, np, (T_)) : eval_f(isa, n, np, w, d, (T_)))
 #else
 	(void)use_f32;
@@ -2539,7 +2543,14 @@ RT_INLINE int solve_qn(rt_solver *s, const double *d, int max_iters, double gtol
 	const double f32_pos2 = RT_F32_POS * dscale * RT_F32_POS * dscale;
 	/* out of the single-precision phase: the objective and gradient at X
 	 * again, in double precision */
-#define TO_DOUBLE()                                                                        	do {                                                                                		lowp = 0;                                                                   		f = QN_FG(X, G);                                                            		evals++;                                                                    		APPLY(G, ZG);                                                               		gmax2 = max_point2(n, np, ZG);                                              	} while (0)
+#define TO_DOUBLE()                                                             \
+	do {                                                                    \
+		lowp = 0;                                                       \
+		f = QN_FG(X, G);                                                \
+		evals++;                                                        \
+		APPLY(G, ZG);                                                   \
+		gmax2 = max_point2(n, np, ZG);                                  \
+	} while (0)
 #endif
 
 	for (;;) {

@@ -55,5 +55,5 @@ env RT_SANITIZE=$<BOOL:${RT_SANITIZE}>
   set_tests_properties(vm_devices PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77)
 else()
   add_test(NAME vm_devices COMMAND sh -c
-    "echo 'vm_devices: hidapi (hidraw, libusb), libusb-1.0 or libudev development files missing: run scripts/install-deps'; exit 1")
+    "echo 'vm_devices: hidapi (hidraw, libusb), libusb-1.0 or libudev development files missing: run scripts/install-deps --tests'; exit 1")
 endif()

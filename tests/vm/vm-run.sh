@@ -43,12 +43,12 @@ t_start=$(now)
 
 # ----------------------------------------------------------------- QEMU
 qemu=$(command -v qemu-system-x86_64 || true)
-[ -n "$qemu" ] || skip "qemu-system-x86_64 is not installed (scripts/install-deps installs qemu-system-x86)"
+[ -n "$qemu" ] || skip "qemu-system-x86_64 is not installed (scripts/install-deps --tests installs qemu-system-x86)"
 "$qemu" -version >/dev/null 2>&1 || skip "qemu-system-x86_64 does not run here"
 arch=$(dpkg --print-architecture 2>/dev/null || uname -m)
 case $arch in amd64 | x86_64) ;; *) skip "the guest runs this host's binaries on an amd64 kernel: not on $arch" ;; esac
 for tool in busybox cpio gzip objcopy readelf xz dpkg-deb apt-get apt-cache ldd timeout flock; do
-	command -v "$tool" >/dev/null || die "$tool is missing (run scripts/install-deps)"
+	command -v "$tool" >/dev/null || die "$tool is missing (run scripts/install-deps --tests)"
 done
 bb=$(command -v busybox)
 

@@ -1,7 +1,12 @@
+# What the command-line tools share: options, numbers, signals (tool.c) and
+# atomic output files (outfile.c).
+add_library(rttool STATIC tool.c outfile.c)
+target_include_directories(rttool PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+
 # retarget: the offline BVH tool
-add_executable(retarget-tool retarget.c outfile.c)
+add_executable(retarget-tool retarget.c)
 set_target_properties(retarget-tool PROPERTIES OUTPUT_NAME retarget)
-target_link_libraries(retarget-tool PRIVATE retarget)
+target_link_libraries(retarget-tool PRIVATE rttool retarget)
 target_compile_definitions(retarget-tool PRIVATE RT_VERSION="${PROJECT_VERSION}")
 install(TARGETS retarget-tool RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 
@@ -36,11 +41,11 @@ target_include_directories(rtclient PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(rtclient PUBLIC rtwire)
 
 add_executable(retarget-send retarget-send.c)
-target_link_libraries(retarget-send PRIVATE rtclient retarget)
+target_link_libraries(retarget-send PRIVATE rttool rtclient retarget)
 target_compile_definitions(retarget-send PRIVATE RT_VERSION="${PROJECT_VERSION}")
 
-add_executable(retarget-sub retarget-sub.c outfile.c)
-target_link_libraries(retarget-sub PRIVATE rtclient retarget)
+add_executable(retarget-sub retarget-sub.c)
+target_link_libraries(retarget-sub PRIVATE rttool rtclient retarget)
 target_compile_definitions(retarget-sub PRIVATE RT_VERSION="${PROJECT_VERSION}")
 
 install(TARGETS retarget-send retarget-sub RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

@@ -36,8 +36,8 @@
 #include "rt_bvh.h"
 #include "rt_suit.h"
 #include "rtc.h"
+#include "tool.h"
 
-#define EXIT_BADINPUT 2
 #define STATUS_EVERY_NS 250000000LL
 #define RESYNC_NS 500000000LL /* further behind than this: restart the clock */
 
@@ -99,29 +99,6 @@ typedef struct opts {
 	uint64_t seed;
 } opts;
 
-static volatile sig_atomic_t stop_flag;
-
-static void on_signal(int sig)
-{
-	(void)sig;
-	stop_flag = 1;
-}
-
-static int bad(const char *fmt, const char *a)
-{
-	fprintf(stderr, "retarget-send: ");
-	fprintf(stderr, fmt, a);
-	fprintf(stderr, "\nTry 'retarget-send --help'.\n");
-	return EXIT_BADINPUT;
-}
-
-static int parse_double(const char *s, double *v)
-{
-	char *e;
-	errno = 0;
-	*v = strtod(s, &e);
-	return !*s || *e || errno || !isfinite(*v) ? -1 : 0;
-}
 
 static int parse_args(int argc, char **argv, opts *o)
 {
@@ -162,7 +139,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		switch (c) {
 		case 't':
 			if (rtc_parse_hostport(optarg, o->host, sizeof o->host, &o->port, &err))
-				return bad("--to: %s", err.msg);
+				return tool_bad("--to: %s", err.msg);
 			break;
 		case 's': o->stream = optarg; break;
 		case 'r':
@@ -170,18 +147,16 @@ static int parse_args(int argc, char **argv, opts *o)
 				o->rate = 0;
 			else if (!strcmp(optarg, "max"))
 				o->rate = -1;
-			else if (parse_double(optarg, &o->rate) || o->rate <= 0 || o->rate > 1e6)
-				return bad("--rate: '%s' is not realtime, max or a rate in Hz "
+			else if (tool_parse_double(optarg, &o->rate) || o->rate <= 0 || o->rate > 1e6)
+				return tool_bad("--rate: '%s' is not realtime, max or a rate in Hz "
 					   "(0 < HZ <= 1000000)",
 					   optarg);
 			break;
 		case 'l': o->loop = 1; break;
 		case 'n': {
-			char *e;
-			errno = 0;
-			long v = strtol(optarg, &e, 10);
-			if (!*optarg || *e || errno || v < 1)
-				return bad("--count: '%s' is not a positive integer", optarg);
+			long v;
+			if (tool_parse_long(optarg, 1, &v))
+				return tool_bad("--count: '%s' is not a positive integer", optarg);
 			o->count = v;
 			break;
 		}
@@ -189,7 +164,7 @@ static int parse_args(int argc, char **argv, opts *o)
 			if (!strcmp(optarg, "auto"))
 				o->units_auto = 1;
 			else if (rtc_units_parse(optarg, &o->units))
-				return bad("--units: '%s' is not auto, m, cm, mm, in or cmu", optarg);
+				return tool_bad("--units: '%s' is not auto, m, cm, mm, in or cmu", optarg);
 			else
 				o->units_auto = 0;
 			break;
@@ -199,25 +174,25 @@ static int parse_args(int argc, char **argv, opts *o)
 			else if (!strcmp(optarg, "z") || !strcmp(optarg, "Z"))
 				o->up = RTC_UP_Z;
 			else
-				return bad("--up: '%s' is not y or z", optarg);
+				return tool_bad("--up: '%s' is not y or z", optarg);
 			break;
 		case O_NOENDS: o->no_ends = 1; break;
 		case O_ANNOUNCE:
-			if (parse_double(optarg, &o->announce_every) || o->announce_every < 0)
-				return bad("--announce-every: '%s' is not a number of seconds >= 0",
+			if (tool_parse_double(optarg, &o->announce_every) || o->announce_every < 0)
+				return tool_bad("--announce-every: '%s' is not a number of seconds >= 0",
 					   optarg);
 			break;
 		case O_DIST: o->distances = optarg; break;
 		case O_NOISE:
-			if (parse_double(optarg, &o->noise_mm) || o->noise_mm < 0 ||
+			if (tool_parse_double(optarg, &o->noise_mm) || o->noise_mm < 0 ||
 			    o->noise_mm > 1e6)
-				return bad("--noise-mm: '%s' is not a number of millimetres >= 0",
+				return tool_bad("--noise-mm: '%s' is not a number of millimetres >= 0",
 					   optarg);
 			suit_opts = 1;
 			break;
 		case O_DROPOUT:
-			if (parse_double(optarg, &o->dropout) || o->dropout < 0 || o->dropout > 1)
-				return bad("--dropout: '%s' is not a probability in 0..1", optarg);
+			if (tool_parse_double(optarg, &o->dropout) || o->dropout < 0 || o->dropout > 1)
+				return tool_bad("--dropout: '%s' is not a probability in 0..1", optarg);
 			suit_opts = 1;
 			break;
 		case O_ANCHORS:
@@ -225,28 +200,25 @@ static int parse_args(int argc, char **argv, opts *o)
 			suit_opts = 1;
 			break;
 		case O_SEED: {
-			char *e;
-			errno = 0;
-			unsigned long long v = strtoull(optarg, &e, 0);
-			if (!*optarg || *e || errno || *optarg == '-')
-				return bad("--seed: '%s' is not a non-negative integer", optarg);
+			unsigned long long v;
+			if (tool_parse_u64(optarg, 0, &v))
+				return tool_bad("--seed: '%s' is not a non-negative integer", optarg);
 			o->seed = v;
 			suit_opts = 1;
 			break;
 		}
 		case 'q': o->quiet = 1; break;
-		case 'h': fputs(usage_text, stdout); exit(0);
-		case 'V': printf("retarget-send (retargetd) %s\n", RT_VERSION); exit(0);
-		case ':': return bad("option '%s' needs an argument", argv[optind - 1]);
-		default: return bad("unknown option '%s'", argv[optind - 1]);
+		case 'h': tool_help(usage_text);
+		case 'V': tool_version(RT_VERSION);
+		default: return tool_bad_option(c, argv);
 		}
 	}
 	if (suit_opts && !o->distances)
-		return bad("%s--noise-mm, --dropout, --anchors and --seed need --distances", "");
+		return tool_bad("%s--noise-mm, --dropout, --anchors and --seed need --distances", "");
 	if (optind >= argc)
-		return bad("%sno BVH file given", "");
+		return tool_bad("%sno BVH file given", "");
 	if (optind + 1 < argc)
-		return bad("unexpected argument '%s'", argv[optind + 1]);
+		return tool_bad("unexpected argument '%s'", argv[optind + 1]);
 	o->file = argv[optind];
 	return 0;
 }
@@ -316,6 +288,7 @@ static double rate_of(long frames, double secs)
 
 int main(int argc, char **argv)
 {
+	tool_set_name("retarget-send");
 	opts o;
 	int rc = parse_args(argc, argv, &o);
 	if (rc)
@@ -449,7 +422,7 @@ int main(int argc, char **argv)
 	char stream[RTC_MAX_NAME + 1];
 	if (o.stream) {
 		if (strlen(o.stream) > RTC_MAX_NAME)
-			return bad("--stream: '%s' is longer than 63 bytes", o.stream);
+			return tool_bad("--stream: '%s' is longer than 63 bytes", o.stream);
 		snprintf(stream, sizeof stream, "%s", o.stream);
 	} else {
 		default_stream(o.file, stream, sizeof stream);
@@ -482,12 +455,7 @@ int main(int argc, char **argv)
 		return 1;
 	}
 
-	struct sigaction sa;
-	memset(&sa, 0, sizeof sa);
-	sa.sa_handler = on_signal;
-	sigemptyset(&sa.sa_mask);
-	sigaction(SIGINT, &sa, NULL);
-	sigaction(SIGTERM, &sa, NULL);
+	tool_catch_stop();
 
 	double period = o.rate > 0 ? 1.0 / o.rate : o.rate == 0 ? bvh.frame_time : 0;
 	long total = o.count > 0 ? o.count : o.loop ? LONG_MAX : bvh.nframes;
@@ -525,7 +493,7 @@ int main(int argc, char **argv)
 	int64_t t0 = rtc_now_ns(), start = t0, next_status = t0 + STATUS_EVERY_NS;
 	long sent = 0, resyncs = 0, f = 0;
 	int status = 0;
-	while (sent < total && !stop_flag) {
+	while (sent < total && !tool_stop) {
 		if (period_ns > 0) {
 			int64_t due = t0 + (int64_t)sent * period_ns;
 			int64_t now = rtc_now_ns();
@@ -536,10 +504,10 @@ int main(int argc, char **argv)
 				resyncs++;
 			}
 			struct timespec ts = {(time_t)(due / 1000000000LL), (long)(due % 1000000000LL)};
-			while (!stop_flag &&
+			while (!tool_stop &&
 			       clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR)
 				;
-			if (stop_flag)
+			if (tool_stop)
 				break;
 		}
 		const double *frame = bvh.motion + (size_t)f * (size_t)sk->nchannels;
@@ -599,7 +567,7 @@ int main(int argc, char **argv)
 		fprintf(stderr,
 			"retarget-send: %s%ld frames in %.2f s (%.1f/s), %llu datagrams, %llu "
 			"announcements, %llu announce requests",
-			stop_flag ? "stopped: " : "", sent, secs, rate_of(sent, secs),
+			tool_stop ? "stopped: " : "", sent, secs, rate_of(sent, secs),
 			(unsigned long long)st.datagrams, (unsigned long long)st.announces,
 			(unsigned long long)st.announce_requests);
 		if (resyncs)

@@ -29,8 +29,8 @@
 #include "rt_bvh.h"
 #include "rt_math.h"
 #include "rtc.h"
+#include "tool.h"
 
-#define EXIT_BADINPUT 2
 #define STATUS_EVERY_NS 250000000LL
 #define WINDOW 1024		/* latencies in the live p50 */
 #define HIST_BINS 200000	/* 1 us bins up to 200 ms */
@@ -74,21 +74,6 @@ typedef struct opts {
 	int quiet;
 } opts;
 
-static volatile sig_atomic_t stop_flag;
-
-static void on_signal(int sig)
-{
-	(void)sig;
-	stop_flag = 1;
-}
-
-static int bad(const char *fmt, const char *a)
-{
-	fprintf(stderr, "retarget-sub: ");
-	fprintf(stderr, fmt, a);
-	fprintf(stderr, "\nTry 'retarget-sub --help'.\n");
-	return EXIT_BADINPUT;
-}
 
 static int parse_args(int argc, char **argv, opts *o)
 {
@@ -118,37 +103,33 @@ static int parse_args(int argc, char **argv, opts *o)
 		switch (c) {
 		case 'f':
 			if (rtc_parse_hostport(optarg, o->host, sizeof o->host, &o->port, &err))
-				return bad("--from: %s", err.msg);
+				return tool_bad("--from: %s", err.msg);
 			break;
 		case 's': {
 			size_t l = strlen(optarg);
 			if (!l || l > RTC_MAX_NAME)
-				return bad("--stream: '%s' is not 1..63 bytes", optarg);
+				return tool_bad("--stream: '%s' is not 1..63 bytes", optarg);
 			for (size_t i = 0; i < l; i++)
 				if ((unsigned char)optarg[i] < 0x20 || optarg[i] == 0x7f)
-					return bad("--stream: '%s' has a control character", optarg);
+					return tool_bad("--stream: '%s' has a control character", optarg);
 			if (o->nstreams >= 32)
-				return bad("%stoo many --stream options (32 at most)", "");
+				return tool_bad("%stoo many --stream options (32 at most)", "");
 			o->streams[o->nstreams++] = optarg;
 			break;
 		}
 		case 'r': o->record = optarg; break;
 		case 'j': o->jsonl = optarg; break;
 		case 'n': {
-			char *e;
-			errno = 0;
-			long v = strtol(optarg, &e, 10);
-			if (!*optarg || *e || errno || v < 1)
-				return bad("--count: '%s' is not a positive integer", optarg);
+			long v;
+			if (tool_parse_long(optarg, 1, &v))
+				return tool_bad("--count: '%s' is not a positive integer", optarg);
 			o->count = v;
 			break;
 		}
 		case 't': {
-			char *e;
-			errno = 0;
-			double v = strtod(optarg, &e);
-			if (!*optarg || *e || errno || !isfinite(v) || v <= 0 || v > 1e6)
-				return bad("--timeout: '%s' is not a number of seconds > 0", optarg);
+			double v;
+			if (tool_parse_double(optarg, &v) || v <= 0 || v > 1e6)
+				return tool_bad("--timeout: '%s' is not a number of seconds > 0", optarg);
 			o->timeout = v;
 			break;
 		}
@@ -160,22 +141,21 @@ static int parse_args(int argc, char **argv, opts *o)
 			else if (!strcmp(optarg, "both"))
 				o->content = 0;
 			else
-				return bad("--content: '%s' is not rotations, positions or both",
+				return tool_bad("--content: '%s' is not rotations, positions or both",
 					   optarg);
 			break;
 		case 'q': o->quiet = 1; break;
-		case 'h': fputs(usage_text, stdout); exit(0);
-		case 'V': printf("retarget-sub (retargetd) %s\n", RT_VERSION); exit(0);
-		case ':': return bad("option '%s' needs an argument", argv[optind - 1]);
-		default: return bad("unknown option '%s'", argv[optind - 1]);
+		case 'h': tool_help(usage_text);
+		case 'V': tool_version(RT_VERSION);
+		default: return tool_bad_option(c, argv);
 		}
 	}
 	if (optind < argc)
-		return bad("unexpected argument '%s'", argv[optind]);
+		return tool_bad("unexpected argument '%s'", argv[optind]);
 	if (o->record && o->content == RTC_CONTENT_POSITIONS)
-		return bad("%s--record needs rotations: use --content rotations or both", "");
+		return tool_bad("%s--record needs rotations: use --content rotations or both", "");
 	if (o->record && o->jsonl && !strcmp(o->record, o->jsonl))
-		return bad("--record and --jsonl are the same file '%s'", o->record);
+		return tool_bad("--record and --jsonl are the same file '%s'", o->record);
 	return 0;
 }
 
@@ -371,6 +351,7 @@ static double lat_pct(const lat *l, double q)
 
 int main(int argc, char **argv)
 {
+	tool_set_name("retarget-sub");
 	opts o;
 	int rc = parse_args(argc, argv, &o);
 	if (rc)
@@ -396,12 +377,7 @@ int main(int argc, char **argv)
 			       : 1;
 	}
 
-	struct sigaction sa;
-	memset(&sa, 0, sizeof sa);
-	sa.sa_handler = on_signal;
-	sigemptyset(&sa.sa_mask);
-	sigaction(SIGINT, &sa, NULL);
-	sigaction(SIGTERM, &sa, NULL);
+	tool_catch_stop();
 
 	static recording rec;
 	static lat l_pub, l_e2e;
@@ -418,7 +394,7 @@ int main(int argc, char **argv)
 	const char *why = NULL;
 	char seen[64][RTC_MAX_NAME + 1];
 
-	while (!stop_flag) {
+	while (!tool_stop) {
 		int64_t now = rtc_now_ns();
 		if (timeout_ns > 0 && now - last_pose >= timeout_ns) {
 			why = "timeout";
@@ -558,7 +534,7 @@ int main(int argc, char **argv)
 
 	if (!o.quiet) {
 		double secs = (rtc_now_ns() - start) / 1e9;
-		fprintf(stderr, "retarget-sub: %s%ld poses from %ld stream%s in %.2f s", stop_flag ? "stopped: " : "",
+		fprintf(stderr, "retarget-sub: %s%ld poses from %ld stream%s in %.2f s", tool_stop ? "stopped: " : "",
 			poses, nstreams_seen, nstreams_seen == 1 ? "" : "s", secs);
 		if (poses) {
 			fprintf(stderr, "; publish->receipt p50 %.3f ms p99 %.3f ms",

@@ -23,9 +23,9 @@
 #include "rt_metrics.h"
 #include "rt_retarget.h"
 #include "rt_suit.h"
+#include "tool.h"
 
 
-#define EXIT_BADINPUT 2
 
 static const char usage_text[] =
 	"Usage: retarget SRC.bvh -o OUT.bvh [options]\n"
@@ -92,24 +92,6 @@ typedef struct opts {
 	unsigned long long seed;
 } opts;
 
-static int bad(const char *fmt, const char *a)
-{
-	fprintf(stderr, "retarget: ");
-	fprintf(stderr, fmt, a);
-	fprintf(stderr, "\nTry 'retarget --help'.\n");
-	return EXIT_BADINPUT;
-}
-
-static int parse_int(const char *s, int *v)
-{
-	char *e;
-	errno = 0;
-	long l = strtol(s, &e, 10);
-	if (!*s || *e || errno || l < 0 || l > INT_MAX)
-		return -1;
-	*v = (int)l;
-	return 0;
-}
 
 static int parse_args(int argc, char **argv, opts *o)
 {
@@ -151,7 +133,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		case 'm': o->map = optarg; break;
 		case 's':
 			if (o->nscales >= RT_MAX_JOINTS)
-				return bad("too many --scale options", "");
+				return tool_bad("too many --scale options", "");
 			o->scales[o->nscales++] = optarg;
 			break;
 		case O_METHOD:
@@ -160,22 +142,20 @@ static int parse_args(int argc, char **argv, opts *o)
 			else if (!strcmp(optarg, "rotations"))
 				o->ro.method = RT_METHOD_ROTATIONS;
 			else
-				return bad("--method: '%s' is not edm or rotations", optarg);
+				return tool_bad("--method: '%s' is not edm or rotations", optarg);
 			break;
 		case O_ITERS:
-			if (parse_int(optarg, &o->ro.iters))
-				return bad("--iters: '%s' is not a non-negative integer", optarg);
+			if (tool_parse_int(optarg, &o->ro.iters))
+				return tool_bad("--iters: '%s' is not a non-negative integer", optarg);
 			break;
 		case O_FIRST:
-			if (parse_int(optarg, &o->ro.first_iters))
-				return bad("--first-iters: '%s' is not a non-negative integer", optarg);
+			if (tool_parse_int(optarg, &o->ro.first_iters))
+				return tool_bad("--first-iters: '%s' is not a non-negative integer", optarg);
 			break;
 		case O_BUDGET: {
-			char *e;
-			errno = 0;
-			double v = strtod(optarg, &e);
-			if (!*optarg || *e || errno || !isfinite(v) || v < 0)
-				return bad("--budget-ms: '%s' is not a non-negative number", optarg);
+			double v;
+			if (tool_parse_double(optarg, &v) || v < 0)
+				return tool_bad("--budget-ms: '%s' is not a non-negative number", optarg);
 			o->ro.budget_ms = v;
 			break;
 		}
@@ -192,17 +172,15 @@ static int parse_args(int argc, char **argv, opts *o)
 				if (!strcmp(optarg, u[i].name))
 					o->m_per_unit = u[i].m;
 			if (!o->m_per_unit)
-				return bad("--units: '%s' is not m, cm, mm, in or cmu", optarg);
+				return tool_bad("--units: '%s' is not m, cm, mm, in or cmu", optarg);
 			break;
 		}
 		case O_NOISE:
 		case O_DROPOUT:
 		case O_HOLD: {
-			char *e;
-			errno = 0;
-			double v = strtod(optarg, &e);
-			if (!*optarg || *e || errno || !isfinite(v) || v < 0 || (c == O_DROPOUT && v > 1))
-				return bad(c == O_NOISE	    ? "--noise-mm: '%s' is not a non-negative number"
+			double v;
+			if (tool_parse_double(optarg, &v) || v < 0 || (c == O_DROPOUT && v > 1))
+				return tool_bad(c == O_NOISE	    ? "--noise-mm: '%s' is not a non-negative number"
 					   : c == O_HOLD    ? "--hold-ms: '%s' is not a non-negative number"
 							    : "--dropout: '%s' is not a probability (0 to 1)",
 					   optarg);
@@ -215,38 +193,35 @@ static int parse_args(int argc, char **argv, opts *o)
 			break;
 		}
 		case O_SEED: {
-			char *e;
-			errno = 0;
-			unsigned long long v = strtoull(optarg, &e, 10);
-			if (!*optarg || *e || errno || optarg[0] == '-')
-				return bad("--seed: '%s' is not a non-negative integer", optarg);
+			unsigned long long v;
+			if (tool_parse_u64(optarg, 10, &v))
+				return tool_bad("--seed: '%s' is not a non-negative integer", optarg);
 			o->seed = v;
 			break;
 		}
 		case O_REPORT: o->report = 1; break;
 		case O_PAPER: rt_retarget_opts_paper(&o->ro); break;
 		case 'q': o->quiet = 1; break;
-		case 'h': fputs(usage_text, stdout); exit(0);
-		case 'V': printf("retarget (retargetd) %s\n", RT_VERSION); exit(0);
-		case ':': return bad("option '%s' needs an argument", argv[optind - 1]);
-		default: return bad("unknown option '%s'", argv[optind - 1]);
+		case 'h': tool_help(usage_text);
+		case 'V': tool_version(RT_VERSION);
+		default: return tool_bad_option(c, argv);
 		}
 	}
 	if (optind >= argc)
-		return bad("%sno source BVH given", "");
+		return tool_bad("%sno source BVH given", "");
 	if (optind + 1 < argc)
-		return bad("unexpected argument '%s'", argv[optind + 1]);
+		return tool_bad("unexpected argument '%s'", argv[optind + 1]);
 	o->src = argv[optind];
 	if (!o->out)
-		return bad("%sno output given (-o OUT.bvh)", "");
+		return tool_bad("%sno output given (-o OUT.bvh)", "");
 	if (o->map && !o->target)
-		return bad("%s--map needs --target", "");
+		return tool_bad("%s--map needs --target", "");
 	if (!o->distances && (o->anchors || o->noise_mm > 0 || o->dropout > 0))
-		return bad("%s--anchors, --noise-mm and --dropout need --distances", "");
+		return tool_bad("%s--anchors, --noise-mm and --dropout need --distances", "");
 	if (o->distances && (o->anchors || o->noise_mm > 0) && !o->m_per_unit)
-		return bad("%s--noise-mm and --anchors need --units (the source's units)", "");
+		return tool_bad("%s--noise-mm and --anchors need --units (the source's units)", "");
 	if (o->distances && o->ro.method != RT_METHOD_EDM)
-		return bad("%s--distances needs --method edm", "");
+		return tool_bad("%s--distances needs --method edm", "");
 	return 0;
 }
 
@@ -326,6 +301,7 @@ static void print_quality_row(const char *name, double a, double b, int have_b,
 
 int main(int argc, char **argv)
 {
+	tool_set_name("retarget");
 	opts o;
 	int rc = parse_args(argc, argv, &o);
 	if (rc)

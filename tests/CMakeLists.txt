@@ -20,6 +20,14 @@ add_subdirectory(unit)
 # The retarget command end to end (bad input, atomic output, --stats).
 add_test(NAME retarget_cli
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli/test_retarget_cli.sh $<TARGET_FILE:retarget-tool> ${RT_TEST_DATA})
+# No include circles among our own headers and sources (daemon, proto,
+# clients, bench, tests), and the check's own self-test on constructed ones.
+find_program(RT_PYTHON3 python3 REQUIRED)
+add_test(NAME include_circles
+  COMMAND ${RT_PYTHON3} ${PROJECT_SOURCE_DIR}/scripts/check-include-cycles --root ${PROJECT_SOURCE_DIR}
+          --known ${CMAKE_CURRENT_SOURCE_DIR}/include-circles.known daemon proto clients bench tests)
+add_test(NAME include_circles_selftest
+  COMMAND ${RT_PYTHON3} ${PROJECT_SOURCE_DIR}/scripts/check-include-cycles --self-test)
 add_subdirectory(integration)
 add_subdirectory(system)
 # Real kernel devices in a QEMU guest (uhid, USB gadgets): tests/vm/vm-run.sh.

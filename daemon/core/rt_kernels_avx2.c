@@ -3,6 +3,7 @@
  * preconditioner is the portable code compiled for AVX2, the scans the
  * portable ones. Compiled in on x86-64 GCC / Clang unless
  * -DRT_SOLVER_SCALAR. */
+#include "rt_solver.h"
 #include "rt_solver_kernels.h"
 
 #if RT_SOLVER_X86

@@ -5,6 +5,7 @@
  * precision; the Gauss-Newton build, the turn test and the scans eight
  * doubles a step. Compiled in on x86-64 GCC / Clang unless
  * -DRT_SOLVER_SCALAR. */
+#include "rt_solver.h"
 #include "rt_solver_kernels.h"
 
 #if RT_SOLVER_X86

@@ -8,6 +8,7 @@
 #include <math.h>
 #include <string.h>
 
+#include "rt_solver.h"
 #include "rt_solver_kernels.h"
 
 /* ------------------------------------------------------------ preconditioner

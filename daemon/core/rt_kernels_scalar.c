@@ -6,6 +6,7 @@
 #include <string.h>
 
 #include "rt_kernels_portable.h"
+#include "rt_solver.h"
 #include "rt_solver_kernels.h"
 
 /* Stress and gradient at the SoA point p (x, y, z blocks of np doubles),

@@ -152,20 +152,6 @@ double rt_stress(int n, const double *w, const double *d, const double (*x)[3], 
 	return f;
 }
 
-const rt_solver_kernels *rt_solver_kernels_for(rt_solver_isa isa)
-{
-	static const rt_solver_kernels *const table[] = {
-	    [RT_ISA_SCALAR] = &rt_kernels_scalar,
-#if RT_SOLVER_X86
-	    [RT_ISA_AVX2] = &rt_kernels_avx2,
-	    [RT_ISA_AVX512] = &rt_kernels_avx512,
-#endif
-	};
-	if ((int)isa < 0 || (size_t)isa >= sizeof table / sizeof table[0])
-		return NULL;
-	return table[isa];
-}
-
 static int cpu_has(rt_solver_isa isa)
 {
 	const rt_solver_kernels *k = rt_solver_kernels_for(isa);
@@ -176,7 +162,7 @@ static int cpu_has(rt_solver_isa isa)
  * rt_solver_set_isa, both of which check it is there). */
 static inline const rt_solver_kernels *kern(const rt_solver *s)
 {
-	return rt_solver_kernels_for((rt_solver_isa)s->isa);
+	return rt_solver_kernels_for(s->isa);
 }
 
 /* The compiled-in table whose single-precision phase needs s->f32 and
@@ -185,7 +171,7 @@ static inline const rt_solver_kernels *kern(const rt_solver *s)
 static const rt_solver_kernels *f32_kernels(void)
 {
 	for (int i = RT_ISA_AVX512; i >= RT_ISA_SCALAR; i--) {
-		const rt_solver_kernels *k = rt_solver_kernels_for((rt_solver_isa)i);
+		const rt_solver_kernels *k = rt_solver_kernels_for(i);
 		if (k && k->f32_bytes)
 			return k;
 	}

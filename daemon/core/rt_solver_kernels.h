@@ -15,7 +15,9 @@
 #include <stddef.h>
 #include <string.h>
 
-#include "rt_solver.h"
+/* The solver itself (rt_solver.h) is only named here: this header sits
+ * below it, so that the algorithm can include it without a circle. */
+struct rt_solver;
 
 /* SIMD kernels are compiled in on x86-64 GCC / Clang and used when the CPU
  * has them; -DRT_SOLVER_SCALAR keeps the portable loops only. */
@@ -89,7 +91,7 @@ typedef struct rt_wscan {
  * blocks (x, y, z of np = pad_n(n) doubles each, padding zero); w and d are
  * the caller's pair arrays in rt_pair_index order. */
 typedef struct rt_solver_kernels {
-	rt_solver_isa isa;
+	int isa; /* rt_solver_isa */
 	/* 1 when this CPU can run them */
 	int (*cpu_has)(void);
 	/* eq. 5 and its gradient at p (g overwritten), and eq. 5 alone (the
@@ -101,9 +103,9 @@ typedef struct rt_solver_kernels {
 	 * part iso into s->minv / s->pre_f: 0, or -1 when P looks singular;
 	 * z = P^-1 g; the weighted mean sin^2 of the angles the pairs have
 	 * turned through since the build */
-	int (*pre_build)(rt_solver *s, const double *p, double iso);
-	void (*pre_apply)(const rt_solver *s, const double *g, double *z);
-	double (*pre_turned)(const rt_solver *s, const double *p);
+	int (*pre_build)(struct rt_solver *s, const double *p, double iso);
+	void (*pre_apply)(const struct rt_solver *s, const double *g, double *z);
+	double (*pre_turned)(const struct rt_solver *s, const double *p);
 	/* rt_wscan of new weights (pw: the preconditioner's, or NULL);
 	 * n <= RT_SOLVER_DEG_MAX */
 	void (*weights_scan)(int n, const double *w, const double *pw, double tol, rt_wscan *o);
@@ -114,10 +116,10 @@ typedef struct rt_solver_kernels {
 	 * the tables for a solve from the SoA point x with distances d (the
 	 * weights too unless s->f32_w); then eq. 5 and gradient, eq. 5, and
 	 * eq. 5 and gradient with the preconditioner's turn test in one pass. */
-	void (*f32_start)(rt_solver *s, const double *d, const double *x);
-	double (*f32_fg)(rt_solver *s, const double *p, double *g);
-	double (*f32_f)(rt_solver *s, const double *p);
-	double (*f32_fg_turn)(rt_solver *s, const double *p, double *g, double *turn);
+	void (*f32_start)(struct rt_solver *s, const double *d, const double *x);
+	double (*f32_fg)(struct rt_solver *s, const double *p, double *g);
+	double (*f32_f)(struct rt_solver *s, const double *p);
+	double (*f32_fg_turn)(struct rt_solver *s, const double *p, double *g, double *turn);
 	/* sizes and set-up of s->f32 and s->pre_f (NULL: not needed) */
 	size_t (*f32_bytes)(int n);
 	void (*f32_init)(void *mem, int n);
@@ -127,7 +129,7 @@ typedef struct rt_solver_kernels {
 
 /* The table of isa, or NULL when it is not compiled in (whether the CPU
  * has it: ->cpu_has). */
-const rt_solver_kernels *rt_solver_kernels_for(rt_solver_isa isa);
+const rt_solver_kernels *rt_solver_kernels_for(int isa);
 
 extern const rt_solver_kernels rt_kernels_scalar;
 #if RT_SOLVER_X86

@@ -4,7 +4,7 @@
 pkg_check_modules(INIH REQUIRED IMPORTED_TARGET inih)
 # sd_notify, sd_watchdog_enabled, sd_listen_fds (a no-op without systemd)
 pkg_check_modules(LIBSYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
-# sensor devices (rd_device.c): hidapi's hidraw backend, libusb-1.0 for
+# sensor devices (inputs/devices/): hidapi's hidraw backend, libusb-1.0 for
 # vendor-class devices, libudev for hot-plug; the hidraw readers are threads
 pkg_check_modules(HIDAPI REQUIRED IMPORTED_TARGET hidapi-hidraw)
 pkg_check_modules(LIBUSB REQUIRED IMPORTED_TARGET libusb-1.0)
@@ -12,10 +12,17 @@ pkg_check_modules(LIBUDEV REQUIRED IMPORTED_TARGET libudev)
 find_package(Threads REQUIRED)
 
 add_library(retargetd-modules STATIC
-  rd_daemon.c rd_net.c rd_stream.c rd_sub.c rd_control.c
-  rd_loop.c rd_config.c rd_profile.c rd_cookie.c rd_hist.c rd_log.c
-  rd_devcfg.c rd_device.c rd_hid.c rd_usb.c rd_ring.c)
-target_include_directories(retargetd-modules PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+  rd_daemon.c
+  base/rd_loop.c base/rd_log.c base/rd_hist.c base/rd_ring.c
+  config/rd_config.c config/rd_devcfg.c config/rd_profile.c
+  udp/rd_cookie.c
+  inputs/rd_in_udp.c
+  inputs/devices/rd_device.c inputs/devices/rd_hid.c inputs/devices/rd_usb.c
+  streams/rd_stream.c
+  outputs/rd_out_udp.c
+  control/rd_control.c)
+target_include_directories(retargetd-modules PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}
+  base config udp inputs inputs/devices streams outputs control)
 target_link_libraries(retargetd-modules PUBLIC retarget rtwire PkgConfig::INIH PkgConfig::LIBSYSTEMD m
   rthid PkgConfig::HIDAPI PkgConfig::LIBUSB PkgConfig::LIBUDEV Threads::Threads)
 target_compile_definitions(retargetd-modules PUBLIC RD_VERSION="${PROJECT_VERSION}")

@@ -1,4 +1,4 @@
-# Sensor devices without a device (daemon/rd_device*.c, rd_ring.c): the
+# Sensor devices without a device (daemon/inputs/devices/, daemon/base/rd_ring.c): the
 # configuration, loading, the lock-free ring, the manager's state machine
 # through a fake backend; and the hidraw backend itself (reader threads,
 # ring, eventfd, event loop, scans) on an emulated hidapi.

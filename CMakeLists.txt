@@ -101,7 +101,7 @@ set(CPACK_DEBIAN_PACKAGE_SECTION net)
 set(CPACK_DEBIAN_PACKAGE_PRIORITY optional)
 # libhidapi-hidraw0, libusb-1.0-0, libudev1: the sensor devices (rd_device.c)
 set(CPACK_DEBIAN_PACKAGE_DEPENDS
-  "libc6 (>= 2.34), libprotobuf-c1 (>= 1.0.1), libinih1 (>= 53), libsystemd0 (>= 246), libhidapi-hidraw0 (>= 0.10), libusb-1.0-0 (>= 2:1.0.21), libudev1 (>= 183)")
+  "libc6 (>= 2.34), libprotobuf-c1 (>= 1.0.1), libsystemd0 (>= 246), libhidapi-hidraw0 (>= 0.10), libusb-1.0-0 (>= 2:1.0.21), libudev1 (>= 183)")
 # procps: /bin/kill for the unit's ExecReload (minbase Debian lacks it)
 set(CPACK_DEBIAN_PACKAGE_RECOMMENDS "systemd, udev, procps")
 set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA

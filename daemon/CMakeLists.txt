@@ -1,7 +1,6 @@
 # retargetd (the daemon) and retargetctl. The numerical core is daemon/core
 # (libretarget); the wire format is proto/ (rtwire). The daemon's modules
 # are a static library so the tests can link them one by one.
-pkg_check_modules(INIH REQUIRED IMPORTED_TARGET inih)
 # sd_notify, sd_watchdog_enabled, sd_listen_fds (a no-op without systemd)
 pkg_check_modules(LIBSYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 # sensor devices (inputs/devices/): hidapi's hidraw backend, libusb-1.0 for
@@ -14,7 +13,8 @@ find_package(Threads REQUIRED)
 add_library(retargetd-modules STATIC
   rd_daemon.c
   base/rd_loop.c base/rd_log.c base/rd_hist.c base/rd_ring.c
-  config/rd_config.c config/rd_devcfg.c config/rd_profile.c
+  config/rd_config.c config/rd_devcfg.c config/rd_profile.c config/rd_parse.c
+  config/rd_ini.c
   udp/rd_cookie.c
   inputs/rd_in_udp.c
   inputs/devices/rd_device.c inputs/devices/rd_hid.c inputs/devices/rd_usb.c
@@ -23,7 +23,7 @@ add_library(retargetd-modules STATIC
   control/rd_control.c)
 target_include_directories(retargetd-modules PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}
   base config udp inputs inputs/devices streams outputs control)
-target_link_libraries(retargetd-modules PUBLIC retarget rtwire PkgConfig::INIH PkgConfig::LIBSYSTEMD m
+target_link_libraries(retargetd-modules PUBLIC retarget rtwire PkgConfig::LIBSYSTEMD m
   rthid PkgConfig::HIDAPI PkgConfig::LIBUSB PkgConfig::LIBUDEV Threads::Threads)
 target_compile_definitions(retargetd-modules PUBLIC RD_VERSION="${PROJECT_VERSION}")
 

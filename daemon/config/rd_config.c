@@ -1,7 +1,6 @@
 #include "rd_config.h"
 
 #include <errno.h>
-#include <ini.h>
 #include <limits.h>
 #include <math.h>
 #include <sched.h>
@@ -10,7 +9,11 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "rd_ini.h"
 #include "rd_log.h"
+
+_Static_assert(RD_DEV_NAME_LEN == RD_NAME_LEN, "device names are stream names");
+_Static_assert(RD_DEV_PATH_LEN == RD_PATH_LEN, "one path length");
 
 void rd_cli_init(rd_cli *c)
 {
@@ -29,37 +32,6 @@ static void copy(char *dst, size_t cap, const char *src)
 	snprintf(dst, cap, "%s", src);
 }
 
-int rd_parse_cpus(const char *s, void *set_)
-{
-	cpu_set_t *set = set_;
-	CPU_ZERO(set);
-	if (!s || !*s)
-		return -1;
-	const char *p = s;
-	while (*p) {
-		char *e;
-		errno = 0;
-		long a = strtol(p, &e, 10);
-		if (e == p || errno || a < 0 || a >= CPU_SETSIZE)
-			return -1;
-		long b = a;
-		p = e;
-		if (*p == '-') {
-			p++;
-			b = strtol(p, &e, 10);
-			if (e == p || errno || b < a || b >= CPU_SETSIZE)
-				return -1;
-			p = e;
-		}
-		for (long c = a; c <= b; c++)
-			CPU_SET((int)c, set);
-		if (*p == ',' && p[1])
-			p++;
-		else if (*p)
-			return -1;
-	}
-	return 0;
-}
 
 void rd_config_defaults(rd_config *c)
 {
@@ -111,8 +83,8 @@ typedef struct parse_ctx {
 	char msg[RT_ERR_LEN];
 } parse_ctx;
 
-/* inih reports the line of the first handler failure; the message is
- * kept from that first failure too. */
+/* The reader stops at the first failure and names its line; the message
+ * is kept from that failure. */
 static int fail(parse_ctx *p, const char *fmt, const char *a, const char *b)
 {
 	if (!p->failed) {
@@ -122,32 +94,8 @@ static int fail(parse_ctx *p, const char *fmt, const char *a, const char *b)
 	return 0;
 }
 
-int rd_parse_long(const char *v, long lo, long hi, long *out)
-{
-	char *e;
-	errno = 0;
-	long l = strtol(v, &e, 10);
-	if (!*v || *e || errno || l < lo || l > hi)
-		return -1;
-	*out = l;
-	return 0;
-}
 
-int rd_parse_double(const char *v, double lo, double hi, double *out)
-{
-	char *e;
-	errno = 0;
-	double d = strtod(v, &e);
-	if (!*v || *e || errno || !isfinite(d) || d < lo || d > hi)
-		return -1;
-	*out = d;
-	return 0;
-}
 
-int rd_parse_solver(const char *v)
-{
-	return !strcmp(v, "fast") ? 0 : !strcmp(v, "paper") ? 1 : -1;
-}
 
 static int parse_int(const char *v, long lo, long hi, int *out)
 {
@@ -337,34 +285,35 @@ static int handler(void *user, const char *section, const char *k, const char *v
 		    section, "");
 }
 
-int rd_split_hostport(const char *s, char *host, size_t hcap, char *port, size_t pcap,
-		      rt_err *err)
+/* The keys whose value is a list (blank-separated items), which may go
+ * on over indented lines; every other key takes one value. */
+static int list_key(const char *section, const char *k)
 {
-	const char *colon;
-	host[0] = 0;
-	if (s[0] == '[') {
-		const char *close = strchr(s, ']');
-		if (!close || close[1] != ':' || !close[2])
-			return rt_err_set(err, RT_ERR_PARSE, "'%s' is not [ADDRESS]:PORT", s);
-		if ((size_t)(close - s - 1) >= hcap)
-			return rt_err_set(err, RT_ERR_PARSE, "'%s': address too long", s);
-		memcpy(host, s + 1, (size_t)(close - s - 1));
-		host[close - s - 1] = 0;
-		colon = close + 1;
-	} else if ((colon = strrchr(s, ':'))) {
-		if ((size_t)(colon - s) >= hcap)
-			return rt_err_set(err, RT_ERR_PARSE, "'%s': host too long", s);
-		memcpy(host, s, (size_t)(colon - s));
-		host[colon - s] = 0;
-	} else {
-		colon = s - 1; /* just a port */
-	}
-	int pn;
-	if (parse_int(colon + 1, 1, 65535, &pn))
-		return rt_err_set(err, RT_ERR_PARSE, "'%s': port is not a number in 1..65535", s);
-	snprintf(port, pcap, "%d", pn);
+	if (!strncmp(section, "profile ", 8))
+		return !strcmp(k, "scale");
+	if (!strncmp(section, "device ", 7))
+		return !strcmp(k, "nodes") || !strcmp(k, "anchors");
 	return 0;
 }
+
+static int ini_entry(void *user, const char *section, const char *k, const char *v, int ncont,
+		     char *msg, size_t cap)
+{
+	parse_ctx *p = user;
+	if (ncont && !list_key(section, k)) {
+		snprintf(msg, cap,
+			 "[%s] %s: continued on %d indented line%s, but %s takes one value "
+			 "(only scale, nodes and anchors are lists)",
+			 section, k, ncont, ncont > 1 ? "s" : "", k);
+		return -1;
+	}
+	if (!handler(p, section, k, v)) {
+		snprintf(msg, cap, "%s", p->msg);
+		return -1;
+	}
+	return 0;
+}
+
 
 static int check(const rd_config *c, rt_err *err)
 {
@@ -396,11 +345,10 @@ int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err)
 		/* no default file: the embedded defaults */
 	} else {
 		parse_ctx p = {.c = c, .path = path};
-		int line = ini_parse_file(f, handler, &p);
+		int rc = rd_ini_parse(f, path, ini_entry, &p, err);
 		fclose(f);
-		if (line != 0)
-			return rt_err_set(err, RT_ERR_PARSE, "%s:%d: %s", path, line,
-					  p.failed ? p.msg : "syntax error (expected [section] or key = value)");
+		if (rc)
+			return rc;
 	}
 
 	if (cli->listen) {

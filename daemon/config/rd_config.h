@@ -1,4 +1,4 @@
-/* retargetd: configuration — embedded defaults, an INI file (libinih) and
+/* retargetd: configuration — embedded defaults, an INI file (rd_ini.h) and
  * command-line overrides, in that order.
  *
  *   [daemon]          listen, control, max_subscribers, max_streams,
@@ -22,6 +22,7 @@
 #define RD_CONFIG_H
 
 #include "rd_devcfg.h"
+#include "rd_parse.h"
 #include "rt_error.h"
 
 #define RD_PATH_LEN 1024
@@ -106,20 +107,5 @@ int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err);
 /* The profile a stream gets (never NULL: falls back to "default"). */
 const rd_profile_def *rd_config_profile_for(const rd_config *c, const char *stream);
 const rd_profile_def *rd_config_find_profile(const rd_config *c, const char *name);
-
-/* A whole string as a decimal integer / a finite number in [lo, hi]
- * (nothing before or after it): 0 and *out set, or -1 and *out untouched. */
-int rd_parse_long(const char *v, long lo, long hi, long *out);
-int rd_parse_double(const char *v, double lo, double hi, double *out);
-/* "fast" 0, "paper" 1 (rd_config.solver_paper), anything else -1. */
-int rd_parse_solver(const char *v);
-
-/* Parse a CPU list "0,2-3" into a cpu_set_t; -1 if malformed. */
-int rd_parse_cpus(const char *s, void *cpu_set);
-
-/* Parse "HOST:PORT" / "[V6]:PORT" / ":PORT" / "PORT" into host and port
- * strings for getaddrinfo (host "" means the default 127.0.0.1). */
-int rd_split_hostport(const char *s, char *host, size_t hcap, char *port, size_t pcap,
-		      rt_err *err);
 
 #endif

@@ -5,10 +5,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "rd_config.h"
-
-_Static_assert(RD_DEV_NAME_LEN == RD_NAME_LEN, "device names are stream names");
-_Static_assert(RD_DEV_PATH_LEN == RD_PATH_LEN, "one path length");
+#include "rd_parse.h"
 
 /* Retargetd__V1__Units: METRES 0, CENTIMETRES 1, MILLIMETRES 2, INCHES 3,
  * CMU 4 (proto/retarget.proto; rd_stream_local checks the range). */

@@ -55,6 +55,10 @@ check "[ $rc -eq 2 ] && grep -q 'bad.conf:3:.*listen_on' $tmp/err" "an unknown c
 printf '[stream x]\nprofile = nope\n' > "$tmp/bad.conf"
 "$rd" --config "$tmp/bad.conf" --control "$tmp/c1" 2> "$tmp/err"; rc=$?
 check "[ $rc -eq 2 ] && grep -q nope $tmp/err" "a stream with an undefined profile: exit 2"
+# a list continued over indented lines is joined; a path is not a list
+printf '[profile default]\ntarget = %s\n  %s\n' "$data/cmu-3dsmax_131_01-short.bvh" "$tmp/second.bvh" > "$tmp/bad.conf"
+"$rd" --config "$tmp/bad.conf" --control "$tmp/c1" 2> "$tmp/err"; rc=$?
+check "[ $rc -eq 2 ] && grep -q 'bad.conf:2: \[profile default\] target: continued' $tmp/err" "a target continued on an indented line: exit 2, file:line"
 "$rd" --map x.map --control "$tmp/c1" 2> "$tmp/err"; rc=$?
 check "[ $rc -eq 2 ]" "--map without --target: exit 2"
 "$rd" --target "$tmp/none.bvh" --control "$tmp/c1" --config /dev/null 2> "$tmp/err"; rc=$?

@@ -146,6 +146,117 @@ static void config(void)
 	unlink(write_tmp(""));
 }
 
+/* Config that cannot silently lie (libinih cut lines over ~199 bytes and
+ * section names over ~41, and handed an indented line to the handler as a
+ * new value of the key before it): every case either works or is an error
+ * naming the file and the line. */
+static void config_lines(void)
+{
+	static rd_config c;
+	rd_cli cli;
+	rt_err err;
+	rd_cli_init(&cli);
+	static char text[200000];
+
+	/* a path of 900 bytes is read whole (the handler allows 1023) */
+	char path[901];
+	memset(path, 'a', 900);
+	path[0] = '/';
+	path[900] = 0;
+	snprintf(text, sizeof text, "[profile p]\ntarget = %s\n", path);
+	cli.config = write_tmp(text);
+	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "a 912-byte line: %s", err.msg);
+	const rd_profile_def *p = rd_config_find_profile(&c, "p");
+	RDT_CHECK(p && strlen(p->target) == 900 && !strcmp(p->target, path),
+		  "a 900-byte target path read whole (got %zu bytes)", p ? strlen(p->target) : 0);
+
+	/* names of 63 bytes (the limit) in [profile] and [stream] sections */
+	char name[64];
+	memset(name, 'n', 63);
+	name[63] = 0;
+	snprintf(text, sizeof text, "[profile %s]\nscale = Head=0.9\n\n[stream %s]\nprofile = %s\n",
+		 name, name, name);
+	cli.config = write_tmp(text);
+	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "63-byte names: %s", err.msg);
+	p = rd_config_profile_for(&c, name);
+	RDT_CHECK(p && !strcmp(p->name, name) && p->nscales == 1,
+		  "a 63-byte [stream] name matches its stream and its 63-byte profile");
+
+	/* one byte more is an error naming the line, not a name cut short */
+	snprintf(text, sizeof text, "# names\n[profile %sX]\nscale = Head=0.9\n", name);
+	cli.config = write_tmp(text);
+	RDT_CHECK(rd_config_build(&c, &cli, &err) != 0 && strstr(err.msg, ":3: [profile ") &&
+			  strstr(err.msg, "longer than 63 bytes"),
+		  "a 64-byte profile name: %s", err.msg);
+	snprintf(text, sizeof text, "[stream %sX]\nprofile = default\n", name);
+	cli.config = write_tmp(text);
+	RDT_CHECK(rd_config_build(&c, &cli, &err) != 0 && strstr(err.msg, ":2: [stream ") &&
+			  strstr(err.msg, "longer than 63 bytes"),
+		  "a 64-byte stream name: %s", err.msg);
+
+	/* continuation lines: lists are joined, single values refuse them */
+	cli.config = write_tmp("[profile p]\nscale = LeftForeArm=1.5\n  RightForeArm=1.5\n"
+			       "  ; a comment inside the list\n\tHead=0.9\n");
+	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "scale over three lines: %s", err.msg);
+	p = rd_config_find_profile(&c, "p");
+	RDT_CHECK(p && p->nscales == 3 && !strcmp(p->scales[0], "LeftForeArm=1.5") &&
+			  !strcmp(p->scales[1], "RightForeArm=1.5") && !strcmp(p->scales[2], "Head=0.9"),
+		  "scale continued: every line's items, in order (got %d)", p ? p->nscales : -1);
+	cli.config = write_tmp("[device suit]\nmatch = 1209:7650\nskeleton = /x.bvh\nunits = cm\n"
+			       "nodes = Hips Spine\n    Head\n    LeftHand RightHand\n"
+			       "anchors = 0 0 0\n  1 0 0\n");
+	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "nodes over three lines: %s", err.msg);
+	RDT_CHECK(c.devices.ndevices == 1 &&
+			  !strcmp(c.devices.dev[0].nodes, "Hips Spine Head LeftHand RightHand") &&
+			  !strcmp(c.devices.dev[0].anchors, "0 0 0 1 0 0"),
+		  "nodes and anchors continued: joined (got '%s' / '%s')", c.devices.dev[0].nodes,
+		  c.devices.dev[0].anchors);
+	static const struct {
+		const char *text, *want;
+	} cont[] = {
+		{"[profile p]\ntarget = /a.bvh\n  /b.bvh\n", ":2: [profile p] target: continued on 1 indented line"},
+		{"[profile p]\ntarget = /a.bvh\nmap = /a.map\n  /b.map\n  /c.map\n",
+		 ":3: [profile p] map: continued on 2 indented lines"},
+		{"[daemon]\nlisten = 127.0.0.1:9000\n  budget_ms = 4\n", ":2: [daemon] listen: continued"},
+		{"[stream s]\nprofile = default\n  other\n", ":2: [stream s] profile: continued"},
+		{"[device d]\nskeleton = /a.bvh\n /b.bvh\n", ":2: [device d] skeleton: continued"},
+		{"[daemon] junk\n", ":1: text after the section's ']'"},
+		{"[daemon\n", ":1: section line without ']'"},
+	};
+	for (size_t i = 0; i < sizeof cont / sizeof cont[0]; i++) {
+		cli.config = write_tmp(cont[i].text);
+		int rc = rd_config_build(&c, &cli, &err);
+		RDT_CHECK(rc != 0 && strstr(err.msg, cont[i].want), "continued %zu: got '%s', want '%s'",
+			  i, rc ? err.msg : "(accepted)", cont[i].want);
+	}
+	/* an indented key after a blank line is a key of its own */
+	cli.config = write_tmp("[daemon]\n  listen = 127.0.0.1:9001\n\n  budget_ms = 4\n");
+	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0 && !strcmp(c.listen, "127.0.0.1:9001") &&
+			  c.budget_ms == 4,
+		  "indented keys after a key or a blank line: %s", err.msg);
+
+	/* a line over the reader's limit, and a NUL byte: errors with the line */
+	size_t n = 0;
+	n += (size_t)snprintf(text, sizeof text, "[profile p]\ntarget = /");
+	memset(text + n, 'b', 70000);
+	n += 70000;
+	memcpy(text + n, "\n", 2);
+	cli.config = write_tmp(text);
+	RDT_CHECK(rd_config_build(&c, &cli, &err) != 0 && strstr(err.msg, ":2: line longer than 65536"),
+		  "a 70 kB line: %s", err.msg);
+	FILE *f = fopen(write_tmp(""), "w");
+	fputs("[daemon]\n", f);
+	fwrite("budget_ms = 4\0junk\n", 1, 20, f);
+	fclose(f);
+	RDT_CHECK(rd_config_build(&c, &cli, &err) != 0 && strstr(err.msg, ":2: NUL byte"),
+		  "a NUL byte: %s", err.msg);
+	/* a byte order mark is not part of the first section's name */
+	cli.config = write_tmp("\xEF\xBB\xBF[daemon]\nbudget_ms = 4\n");
+	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0 && c.budget_ms == 4, "a UTF-8 BOM: %s",
+		  err.msg);
+	unlink(write_tmp(""));
+}
+
 static void hostport(void)
 {
 	char h[64], p[16];
@@ -170,6 +281,7 @@ int main(void)
 	hist();
 	cookie();
 	config();
+	config_lines();
 	hostport();
 	if (rdt_failures)
 		fprintf(stderr, "%d failures\n", rdt_failures);

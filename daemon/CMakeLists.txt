@@ -14,7 +14,7 @@ add_library(retargetd-modules STATIC
   rd_daemon.c
   base/rd_loop.c base/rd_log.c base/rd_hist.c base/rd_ring.c
   config/rd_config.c config/rd_devcfg.c config/rd_profile.c config/rd_parse.c
-  config/rd_ini.c
+  config/rd_ini.c config/rd_settings.c
   udp/rd_cookie.c
   inputs/rd_in_udp.c
   inputs/devices/rd_device.c inputs/devices/rd_hid.c inputs/devices/rd_usb.c
@@ -30,6 +30,13 @@ target_compile_definitions(retargetd-modules PUBLIC RD_VERSION="${PROJECT_VERSIO
 add_executable(retargetd retargetd.c)
 target_link_libraries(retargetd PRIVATE retargetd-modules)
 install(TARGETS retargetd RUNTIME DESTINATION ${CMAKE_INSTALL_SBINDIR})
+
+# the man pages' option lists from the settings table (not installed):
+# the man_settings test checks them, --update rewrites them
+add_executable(rd-settings-doc config/rd_settings_doc.c)
+target_link_libraries(rd-settings-doc PRIVATE retargetd-modules)
+add_test(NAME man_settings
+  COMMAND rd-settings-doc --check ${PROJECT_SOURCE_DIR}/docs/man)
 
 add_executable(retargetctl retargetctl.c)
 target_compile_definitions(retargetctl PRIVATE RD_VERSION="${PROJECT_VERSION}")

@@ -11,6 +11,7 @@
 
 #include "rd_ini.h"
 #include "rd_log.h"
+#include "rd_settings.h"
 
 _Static_assert(RD_DEV_NAME_LEN == RD_NAME_LEN, "device names are stream names");
 _Static_assert(RD_DEV_PATH_LEN == RD_PATH_LEN, "one path length");
@@ -18,13 +19,6 @@ _Static_assert(RD_DEV_PATH_LEN == RD_PATH_LEN, "one path length");
 void rd_cli_init(rd_cli *c)
 {
 	memset(c, 0, sizeof *c);
-	c->max_subscribers = -1;
-	c->budget_ms = -1;
-	c->hold_ms = -1;
-	c->solver = -1;
-	c->log_level = -1;
-	c->busy_poll_us = -1;
-	c->sched_fifo = -1;
 }
 
 static void copy(char *dst, size_t cap, const char *src)
@@ -36,20 +30,7 @@ static void copy(char *dst, size_t cap, const char *src)
 void rd_config_defaults(rd_config *c)
 {
 	memset(c, 0, sizeof *c);
-	copy(c->listen, sizeof c->listen, RD_DEFAULT_LISTEN);
-	copy(c->control, sizeof c->control, RD_DEFAULT_CONTROL);
-	c->max_subscribers = 64;
-	c->max_streams = 64;
-	c->subscriber_timeout_ms = 3000;
-	c->stream_timeout_ms = 10000;
-	c->budget_ms = 5.0;
-	c->hold_ms = 100;
-	c->log_level = RD_LOG_INFO;
-	/* 120 Hz x 128 joints with both contents is < 1000 datagrams/s; one
-	 * process sending 64 such streams from one socket stays below this */
-	c->source_rate = 20000;
-	c->source_burst = 4000;
-	c->busy_poll_us = 0;
+	rd_settings_defaults(c); /* [daemon]: rd_settings.c */
 	c->nprofiles = 1;
 	copy(c->profiles[0].name, RD_NAME_LEN, RD_DEFAULT_PROFILE);
 	rd_devcfg_defaults(&c->devices);
@@ -97,15 +78,6 @@ static int fail(parse_ctx *p, const char *fmt, const char *a, const char *b)
 
 
 
-static int parse_int(const char *v, long lo, long hi, int *out)
-{
-	long l;
-	if (rd_parse_long(v, lo, hi, &l))
-		return -1;
-	*out = (int)l;
-	return 0;
-}
-
 static int valid_name(const char *s)
 {
 	size_t n = strlen(s);
@@ -150,71 +122,12 @@ static int add_scales(parse_ctx *p, rd_profile_def *d, const char *v)
 
 static int daemon_key(parse_ctx *p, const char *k, const char *v)
 {
-	rd_config *c = p->c;
-	if (!strcmp(k, "listen")) {
-		if (strlen(v) >= sizeof c->listen)
-			return fail(p, "[daemon] %s: '%s' is too long", k, v);
-		copy(c->listen, sizeof c->listen, v);
-	} else if (!strcmp(k, "control")) {
-		if (!*v || strlen(v) >= sizeof c->control)
-			return fail(p, "[daemon] %s: '%s' is empty or too long", k, v);
-		copy(c->control, sizeof c->control, v);
-	} else if (!strcmp(k, "max_subscribers")) {
-		if (parse_int(v, 0, 4096, &c->max_subscribers))
-			return fail(p, "[daemon] %s: '%s' is not an integer in 0..4096", k, v);
-	} else if (!strcmp(k, "max_streams")) {
-		if (parse_int(v, 1, 1024, &c->max_streams))
-			return fail(p, "[daemon] %s: '%s' is not an integer in 1..1024", k, v);
-	} else if (!strcmp(k, "subscriber_timeout_ms")) {
-		if (parse_int(v, 100, 3600000, &c->subscriber_timeout_ms))
-			return fail(p, "[daemon] %s: '%s' is not an integer in 100..3600000", k, v);
-	} else if (!strcmp(k, "stream_timeout_ms")) {
-		if (parse_int(v, 100, 86400000, &c->stream_timeout_ms))
-			return fail(p, "[daemon] %s: '%s' is not an integer in 100..86400000", k, v);
-	} else if (!strcmp(k, "budget_ms")) {
-		if (rd_parse_double(v, 0.05, 1000, &c->budget_ms))
-			return fail(p, "[daemon] %s: '%s' is not a number in 0.05..1000", k, v);
-	} else if (!strcmp(k, "hold_ms")) {
-		if (rd_parse_double(v, 0, 10000, &c->hold_ms))
-			return fail(p, "[daemon] %s: '%s' is not a number in 0..10000", k, v);
-	} else if (!strcmp(k, "solver")) {
-		const int paper = rd_parse_solver(v);
-		if (paper < 0)
-			return fail(p, "[daemon] %s: '%s' is not fast or paper", k, v);
-		c->solver_paper = paper;
-	} else if (!strcmp(k, "log_level")) {
-		int l = rd_log_parse_level(v);
-		if (l < 0)
-			return fail(p, "[daemon] %s: '%s' is not error, warning, notice, info or debug",
-				    k, v);
-		c->log_level = l;
-	} else if (!strcmp(k, "source_rate")) {
-		if (parse_int(v, 1, 100000000, &c->source_rate))
-			return fail(p, "[daemon] %s: '%s' is not a positive integer", k, v);
-	} else if (!strcmp(k, "source_burst")) {
-		if (parse_int(v, 1, 100000000, &c->source_burst))
-			return fail(p, "[daemon] %s: '%s' is not a positive integer", k, v);
-	} else if (!strcmp(k, "busy_poll_us")) {
-		if (parse_int(v, 0, 1000000, &c->busy_poll_us))
-			return fail(p, "[daemon] %s: '%s' is not an integer in 0..1000000", k, v);
-	} else if (!strcmp(k, "cpu_affinity")) {
-		cpu_set_t set;
-		if (strlen(v) >= sizeof c->cpu_affinity || (*v && rd_parse_cpus(v, &set)))
-			return fail(p, "[daemon] %s: '%s' is not a CPU list (e.g. 2 or 0,2-3)", k, v);
-		copy(c->cpu_affinity, sizeof c->cpu_affinity, v);
-	} else if (!strcmp(k, "sched_fifo")) {
-		if (parse_int(v, 0, 99, &c->sched_fifo))
-			return fail(p, "[daemon] %s: '%s' is not an integer in 0..99", k, v);
-	} else if (!strcmp(k, "mlockall")) {
-		if (!strcmp(v, "yes") || !strcmp(v, "true") || !strcmp(v, "1"))
-			c->mlockall = 1;
-		else if (!strcmp(v, "no") || !strcmp(v, "false") || !strcmp(v, "0"))
-			c->mlockall = 0;
-		else
-			return fail(p, "[daemon] %s: '%s' is not yes or no", k, v);
-	} else {
+	int id = rd_setting_by_key(k);
+	if (id < 0)
 		return fail(p, "[daemon]: unknown key '%s'%s", k, "");
-	}
+	char m[RT_ERR_LEN - 64];
+	if (rd_setting_apply(p->c, id, v, m, sizeof m))
+		return fail(p, "[daemon] %s: %s", k, m);
 	return 1;
 }
 
@@ -351,34 +264,11 @@ int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err)
 			return rc;
 	}
 
-	if (cli->listen) {
-		if (strlen(cli->listen) >= sizeof c->listen)
-			return rt_err_set(err, RT_ERR_PARSE, "--listen: too long");
-		copy(c->listen, sizeof c->listen, cli->listen);
+	for (int id = 0; id < RD_S_COUNT_; id++) {
+		char m[RT_ERR_LEN - 64];
+		if (cli->set[id] && rd_setting_apply(c, id, cli->set[id], m, sizeof m))
+			return rt_err_set(err, RT_ERR_PARSE, "--%s: %s", rd_settings[id].flag, m);
 	}
-	if (cli->control) {
-		if (!*cli->control || strlen(cli->control) >= sizeof c->control)
-			return rt_err_set(err, RT_ERR_PARSE, "--control: empty or too long");
-		copy(c->control, sizeof c->control, cli->control);
-	}
-	if (cli->max_subscribers >= 0)
-		c->max_subscribers = cli->max_subscribers;
-	if (cli->budget_ms >= 0)
-		c->budget_ms = cli->budget_ms;
-	if (cli->hold_ms >= 0)
-		c->hold_ms = cli->hold_ms;
-	if (cli->solver >= 0)
-		c->solver_paper = cli->solver;
-	if (cli->log_level >= 0)
-		c->log_level = cli->log_level;
-	if (cli->busy_poll_us >= 0)
-		c->busy_poll_us = cli->busy_poll_us;
-	if (cli->cpu_affinity)
-		copy(c->cpu_affinity, sizeof c->cpu_affinity, cli->cpu_affinity);
-	if (cli->sched_fifo >= 0)
-		c->sched_fifo = cli->sched_fifo;
-	if (cli->mlockall)
-		c->mlockall = 1;
 	if (cli->target || cli->map || cli->nscales) {
 		/* --target/--map/--scale together are the default profile, as
 		 * they are the whole target for the retarget tool */

@@ -31,6 +31,7 @@
 #define RD_MAX_RULES 256     /* [stream NAME] sections */
 #define RD_MAX_SCALES 32     /* per profile */
 #define RD_SCALE_LEN 160
+#define RD_MAX_SETTINGS 32 /* rows of rd_settings.c */
 
 #define RD_DEFAULT_CONFIG "/etc/retargetd/retargetd.conf"
 #define RD_DEFAULT_LISTEN "127.0.0.1:7650"
@@ -74,24 +75,16 @@ typedef struct rd_config {
 	rd_devices_cfg devices; /* [devices], [device NAME] */
 } rd_config;
 
-/* Overrides from the command line; NULL / -1 / 0 count: not given. */
+/* Overrides from the command line: the profile options, and the value
+ * given for each setting of rd_settings.h (NULL: not given), applied as
+ * the [daemon] key would be, after the file. */
 typedef struct rd_cli {
 	const char *config; /* NULL: RD_DEFAULT_CONFIG, missing is fine */
-	const char *listen;
-	const char *control;
 	const char *target;
 	const char *map;
 	int nscales;
 	const char *scales[RD_MAX_SCALES];
-	int max_subscribers;
-	double budget_ms;
-	double hold_ms;
-	int solver; /* -1: not given, 0: fast, 1: paper */
-	int log_level;
-	int busy_poll_us;
-	const char *cpu_affinity;
-	int sched_fifo; /* -1: not given */
-	int mlockall;	/* 0: not given, 1: --mlockall */
+	const char *set[RD_MAX_SETTINGS]; /* by rd_setting_id (rd_settings.h) */
 } rd_cli;
 
 void rd_cli_init(rd_cli *c);

@@ -23,6 +23,7 @@
 #include <unistd.h>
 
 #include "rd_daemon.h"
+#include "rd_settings.h"
 #include "rdt.h"
 #include "rt_math.h"
 
@@ -67,10 +68,10 @@ int main(int argc, char **argv)
 	rd_cli cli;
 	rd_cli_init(&cli);
 	cli.config = conf;
-	cli.control = ctl;
-	cli.listen = listen;
-	cli.budget_ms = 1000; /* what is computed, not how fast */
-	cli.log_level = RD_LOG_NOTICE;
+	cli.set[RD_S_CONTROL] = ctl;
+	cli.set[RD_S_LISTEN] = listen;
+	cli.set[RD_S_BUDGET_MS] = "1000"; /* what is computed, not how fast */
+	cli.set[RD_S_LOG_LEVEL] = "notice";
 	rd_log_init(RD_LOG_NOTICE);
 	rt_err err;
 	if (rd_daemon_init(&D, &cli, &err)) {

@@ -9,6 +9,7 @@
 #include <unistd.h>
 
 #include "rd_config.h"
+#include "rd_settings.h"
 #include "rd_cookie.h"
 #include "rd_hist.h"
 #include "rd_log.h"
@@ -106,10 +107,10 @@ static void config(void)
 	RDT_CHECK(p == &c.profiles[0] && p->nscales == 1, "other streams: [profile default]");
 
 	/* the command line wins; --scale replaces the default profile */
-	cli.listen = "127.0.0.1:9100";
-	cli.budget_ms = 3;
-	cli.hold_ms = 0;
-	cli.solver = 0;
+	cli.set[RD_S_LISTEN] = "127.0.0.1:9100";
+	cli.set[RD_S_BUDGET_MS] = "3";
+	cli.set[RD_S_HOLD_MS] = "0";
+	cli.set[RD_S_SOLVER] = "fast";
 	cli.scales[cli.nscales++] = "*ForeArm=1.35";
 	RDT_CHECK(rd_config_build(&c, &cli, &err) == 0, "with flags: %s", err.msg);
 	RDT_CHECK(!strcmp(c.listen, "127.0.0.1:9100") && c.budget_ms == 3 && c.hold_ms == 0 && !c.solver_paper &&

@@ -1,4 +1,4 @@
-/* retargetd: configuration — embedded defaults, an INI file (libinih) and
+/* retargetd: configuration — embedded defaults, an INI file (rd_ini.h) and
  * command-line overrides, in that order.
  *
  *   [daemon]          listen, control, max_subscribers, max_streams,
@@ -22,6 +22,7 @@
 #define RD_CONFIG_H
 
 #include "rd_devcfg.h"
+#include "rd_parse.h"
 #include "rt_error.h"
 
 #define RD_PATH_LEN 1024
@@ -30,6 +31,7 @@
 #define RD_MAX_RULES 256     /* [stream NAME] sections */
 #define RD_MAX_SCALES 32     /* per profile */
 #define RD_SCALE_LEN 160
+#define RD_MAX_SETTINGS 32 /* rows of rd_settings.c */
 
 #define RD_DEFAULT_CONFIG "/etc/retargetd/retargetd.conf"
 #define RD_DEFAULT_LISTEN "127.0.0.1:7650"
@@ -73,24 +75,16 @@ typedef struct rd_config {
 	rd_devices_cfg devices; /* [devices], [device NAME] */
 } rd_config;
 
-/* Overrides from the command line; NULL / -1 / 0 count: not given. */
+/* Overrides from the command line: the profile options, and the value
+ * given for each setting of rd_settings.h (NULL: not given), applied as
+ * the [daemon] key would be, after the file. */
 typedef struct rd_cli {
 	const char *config; /* NULL: RD_DEFAULT_CONFIG, missing is fine */
-	const char *listen;
-	const char *control;
 	const char *target;
 	const char *map;
 	int nscales;
 	const char *scales[RD_MAX_SCALES];
-	int max_subscribers;
-	double budget_ms;
-	double hold_ms;
-	int solver; /* -1: not given, 0: fast, 1: paper */
-	int log_level;
-	int busy_poll_us;
-	const char *cpu_affinity;
-	int sched_fifo; /* -1: not given */
-	int mlockall;	/* 0: not given, 1: --mlockall */
+	const char *set[RD_MAX_SETTINGS]; /* by rd_setting_id (rd_settings.h) */
 } rd_cli;
 
 void rd_cli_init(rd_cli *c);
@@ -106,20 +100,5 @@ int rd_config_build(rd_config *c, const rd_cli *cli, rt_err *err);
 /* The profile a stream gets (never NULL: falls back to "default"). */
 const rd_profile_def *rd_config_profile_for(const rd_config *c, const char *stream);
 const rd_profile_def *rd_config_find_profile(const rd_config *c, const char *name);
-
-/* A whole string as a decimal integer / a finite number in [lo, hi]
- * (nothing before or after it): 0 and *out set, or -1 and *out untouched. */
-int rd_parse_long(const char *v, long lo, long hi, long *out);
-int rd_parse_double(const char *v, double lo, double hi, double *out);
-/* "fast" 0, "paper" 1 (rd_config.solver_paper), anything else -1. */
-int rd_parse_solver(const char *v);
-
-/* Parse a CPU list "0,2-3" into a cpu_set_t; -1 if malformed. */
-int rd_parse_cpus(const char *s, void *cpu_set);
-
-/* Parse "HOST:PORT" / "[V6]:PORT" / ":PORT" / "PORT" into host and port
- * strings for getaddrinfo (host "" means the default 127.0.0.1). */
-int rd_split_hostport(const char *s, char *host, size_t hcap, char *port, size_t pcap,
-		      rt_err *err);
 
 #endif

@@ -1098,7 +1098,7 @@ int rt_retarget_dist_solve(rt_retargeter *r, int64_t t_ns, double *tgt_frame,
 	build_target(r, t_ns);
 	rt_frame_stats ts;
 	memset(&ts, 0, sizeof ts);
-	rc = rt_retarget_solve_points(r, NULL, t0, t0, RT_DIST_TEMPORAL * r->opt.temporal, &ts);
+	rc = rt_retarget_solve_points(r, t0, t0, RT_DIST_TEMPORAL * r->opt.temporal, &ts);
 	if (rc)
 		return rc;
 	fs.iterations = ts.iterations + src_iters;

@@ -105,31 +105,27 @@ static int solve_step(rt_retargeter *r, int iters, double gtol, int64_t deadline
 	return 0;
 }
 
-/* A first frame: start from the rotation-transfer pose. It has the
- * target's bone lengths and the source's posture, so it is in the right
- * basin (never a mirror image). No anchor; the first-frame cap. */
-static int solve_cold(rt_retargeter *r, const double *src_frame,
-		      int64_t deadline, rt_frame_stats *s)
+/* A first frame (or a cut): start from the source's posture on the
+ * target's bones, every target bone laid along its source bone's direction
+ * (points come in tree order, parents first), the root on the source root
+ * times the leg ratio. It is in the right basin (never a mirror image). It
+ * needs the source's points only, so a BVH frame and a live stream's
+ * positions start the same way and end at the same solution (a start from
+ * the rotation-transfer pose instead, which a stream without rotations
+ * cannot have, ended a few percent of the body height away on a target
+ * with other rest offsets and took the temporal term half a second to
+ * forget). No anchor; the first-frame cap. */
+static int solve_cold(rt_retargeter *r, int64_t deadline, rt_frame_stats *s)
 {
 	const rt_rig *rig = r->rig;
-	double tp[RT_MAX_JOINTS][3], te[RT_MAX_JOINTS][3];
-	if (src_frame) {
-		rt_pose_transfer(rig, src_frame, r->scratch_frame);
-		rt_skel_fk(&rig->tgt, r->scratch_frame, tp, NULL, te);
-		rt_rig_tgt_points(rig, (const double(*)[3])tp, (const double(*)[3])te, r->x);
-	} else {
-		/* positions only: the analogue of rotation transfer, every
-		 * target bone laid along its source bone's direction (points
-		 * come in tree order, parents first) */
-		rt_v3scale(r->x[0], r->p[0], rig->leg_ratio);
-		for (int q = 1; q < rig->np; q++) {
-			int a = rig->pt_parent[q];
-			double dir[3];
-			rt_v3sub(dir, r->p[q], r->p[a]);
-			if (rt_v3normalize(dir) <= 0)
-				rt_v3set(dir, 0, 1, 0);
-			rt_v3axpy(r->x[q], r->x[a], rig->pt_len_tgt[q], dir);
-		}
+	rt_v3scale(r->x[0], r->p[0], rig->leg_ratio);
+	for (int q = 1; q < rig->np; q++) {
+		int a = rig->pt_parent[q];
+		double dir[3];
+		rt_v3sub(dir, r->p[q], r->p[a]);
+		if (rt_v3normalize(dir) <= 0)
+			rt_v3set(dir, 0, 1, 0);
+		rt_v3axpy(r->x[q], r->x[a], rig->pt_len_tgt[q], dir);
 	}
 	rt_solver_set_anchor(&r->solver, NULL, 0);
 	return solve_step(r, r->opt.first_iters,
@@ -180,7 +176,7 @@ int rt_retarget_pose(rt_retargeter *r, const double (*pos)[3],
 	int64_t ts = rt_now_ns(); /* the solve: weights, preconditioner, solver */
 	rt_rig_target_distances(rig, (const double(*)[3])r->p, r->d);
 	frame_weights(r);
-	int rc = rt_retarget_solve_points(r, src_frame, t0, ts, r->opt.temporal, &s);
+	int rc = rt_retarget_solve_points(r, t0, ts, r->opt.temporal, &s);
 	if (rc)
 		return rc;
 	rt_pose_rotations(rig, src_frame, (const double(*)[3])r->x, tgt_frame);
@@ -191,7 +187,7 @@ int rt_retarget_pose(rt_retargeter *r, const double (*pos)[3],
 	return 0;
 }
 
-int rt_retarget_solve_points(rt_retargeter *r, const double *src_frame, int64_t t0,
+int rt_retarget_solve_points(rt_retargeter *r, int64_t t0,
 			     int64_t ts, double mu, rt_frame_stats *st)
 {
 	const rt_rig *rig = r->rig;
@@ -199,7 +195,7 @@ int rt_retarget_solve_points(rt_retargeter *r, const double *src_frame, int64_t 
 	int64_t deadline = deadline_after(t0, r->opt.budget_ms);
 	int rc;
 	if (r->frames == 0) {
-		rc = solve_cold(r, src_frame, deadline, &s);
+		rc = solve_cold(r, deadline, &s);
 	} else {
 		/* Warm start: the previous solution (kept aligned to the
 		 * previous source pose, so in the same world frame) moved by
@@ -229,7 +225,7 @@ int rt_retarget_solve_points(rt_retargeter *r, const double *src_frame, int64_t 
 			memcpy(r->x_keep, r->x, sizeof(double[3]) * (size_t)rig->np);
 			rt_frame_stats cold;
 			memset(&cold, 0, sizeof cold);
-			rc = solve_cold(r, src_frame, deadline, &cold);
+			rc = solve_cold(r, deadline, &cold);
 			cold.iterations += s.iterations;
 			cold.flips_repaired += s.flips_repaired;
 			cold.deadline_hit |= s.deadline_hit;

@@ -69,7 +69,6 @@ typedef struct rt_retargeter {
 	double prev_stress;  /* eq. 5 of the previous frame */
 	double (*pos)[3]; /* FK scratch, RT_MAX_JOINTS */
 	double (*end)[3];
-	double *scratch_frame; /* tgt.nchannels */
 	long frames;	       /* frames solved since the last reset */
 	/* distance input (allocated at init, used by rt_retarget_dist_*) */
 	struct rt_dist_state *dist;
@@ -92,9 +91,10 @@ int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
  * source joint) and End Site positions (the same indexing; NULL when the
  * source has no End Site points), as a live stream delivers them.
  * src_frame, the source's channels, may be NULL: the twist of the root and
- * of end effectors then comes from the rest pose instead of the source,
- * and a cut restarts from the source pose rather than the rotation-transfer
- * pose. Only RT_METHOD_EDM (RT_ERR_INVALID otherwise, and for NaN/Inf). */
+ * of end effectors then comes from the rest pose instead of the source
+ * (which moves no joint: the same joint positions either way, the solve
+ * and its cold start use the points only). Only RT_METHOD_EDM
+ * (RT_ERR_INVALID otherwise, and for NaN/Inf). */
 int rt_retarget_pose(rt_retargeter *r, const double (*pos)[3],
 		     const double (*end)[3], const double *src_frame,
 		     double *tgt_frame, rt_frame_stats *st);
@@ -176,11 +176,11 @@ int rt_retarget_distances(rt_retargeter *r, const rt_dist_meas *m, int n,
 /* The retargeting solve of rt_retarget_pose from its source points on:
  * r->p (this frame) and r->p_prev (the previous one) set, r->d and r->wf
  * filled and given to the solver (rt_solver_set_weights). Warm start or
- * cold start (src_frame may be NULL), stress-jump re-solve, alignment to
+ * cold start, stress-jump re-solve, alignment to
  * r->p, limb repair. Leaves the solution in r->x and adds to *st. t0: the
  * frame's start (for the budget), ts: the solve's (for st->solve_us), mu:
  * the temporal term's weight. Does not count the frame (r->frames). */
-int rt_retarget_solve_points(rt_retargeter *r, const double *src_frame, int64_t t0,
+int rt_retarget_solve_points(rt_retargeter *r, int64_t t0,
 			     int64_t ts, double mu, rt_frame_stats *st);
 
 #endif

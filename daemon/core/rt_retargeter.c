@@ -60,9 +60,7 @@ int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
 	r->x_keep = calloc((size_t)rig->np, sizeof(double[3]));
 	r->pos = calloc(RT_MAX_JOINTS, sizeof(double[3]));
 	r->end = calloc(RT_MAX_JOINTS, sizeof(double[3]));
-	r->scratch_frame = calloc((size_t)rig->tgt.nchannels + 1, sizeof(double));
-	if (!r->d || !r->wf || !r->x || !r->p || !r->p_prev || !r->x_keep || !r->pos || !r->end ||
-	    !r->scratch_frame) {
+	if (!r->d || !r->wf || !r->x || !r->p || !r->p_prev || !r->x_keep || !r->pos || !r->end) {
 		rt_retargeter_free(r);
 		return rt_err_set(err, RT_ERR_NOMEM, "out of memory for a retargeter");
 	}
@@ -91,7 +89,6 @@ void rt_retargeter_free(rt_retargeter *r)
 	free(r->x_keep);
 	free(r->pos);
 	free(r->end);
-	free(r->scratch_frame);
 	memset(r, 0, sizeof *r);
 }
 

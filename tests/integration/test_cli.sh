@@ -4,15 +4,18 @@
 #   retarget-send TAKE --rate max -> retargetd -> retarget-sub --record
 #
 # compared with the offline `retarget` tool on the same input and target
-# (--scale '*ForeArm=1.35' on both): same joints, every frame, FK joint
-# positions within 1% of the body height. The comparison is of what is
+# (--scale '*ForeArm=1.35' on both, then --target --map, then --paper):
+# same joints, every frame from the first, FK joint positions within 0.1%
+# of the body height (PROTOCOL.md, "Positions only": what a stream of
+# positions cannot carry moves no joint). The comparison is of what is
 # computed, not of how fast: wall-clock deadlines are taken out of both
 # sides (--budget-ms 1000 for the daemon, 0 = none for the tool), or a
-# loaded machine would cut a cold solve short on one side only. At --rate max the daemon keeps
-# only the newest of frames that arrive faster than it solves them, so "the
-# same input" is the frames it solved (their sequence numbers are in
-# retarget-sub's JSON lines); a second run at 240 Hz gets every frame
-# through and is compared with the offline output of the whole take.
+# loaded machine would cut a cold solve short on one side only. The daemon
+# keeps only the newest of frames that arrive faster than it solves them
+# (at --rate max always, at 240 Hz when a loaded machine stalls it), so
+# "the same input" is the frames it solved, in order: their sequence
+# numbers are in retarget-sub's JSON lines, and the offline tool retargets
+# exactly that sequence (the whole take when nothing was dropped).
 # Then the faults, each with a clean stream or subscriber that must keep
 # being served and counters that must say what happened: a proxy dropping,
 # duplicating and reordering 10% of a sender's datagrams, a sender
@@ -100,8 +103,8 @@ check "[ $((${out:-0} + ${over:-0})) -eq 241 ]" "--rate max: solved + overrun = 
 check "[ $(lines $tmp/max.jsonl) -eq ${out:-x} ]" "--rate max: every published pose recorded"
 "$tool" subset "$take" "$tmp/max.jsonl" "$tmp/max-input.bvh" > /dev/null &&
   "$offline" "$tmp/max-input.bvh" -o "$tmp/max-offline.bvh" --scale "$scale" --budget-ms 0 -q
-"$tool" bvhcmp "$tmp/max-offline.bvh" "$tmp/max.bvh" 0.01; rc=$?
-check "[ $rc -eq 0 ]" "--rate max: recording = offline retarget of the frames solved (1% of body height)"
+"$tool" bvhcmp "$tmp/max-offline.bvh" "$tmp/max.bvh" 0.001; rc=$?
+check "[ $rc -eq 0 ]" "--rate max: recording = offline retarget of the frames solved, every frame (0.1% of body height)"
 
 # ---------------------------------------------- end to end, every frame
 ov0=$(counter stream.actor1.drop.overrun)
@@ -113,20 +116,14 @@ sleep 0.3
 wait $spid
 show actor1
 ov=$(( $(counter stream.actor1.drop.overrun) - ov0 ))
-if [ $ov -eq 0 ]; then
-  "$offline" "$take" -o "$tmp/offline.bvh" --scale "$scale" --budget-ms 0 -q
-  "$tool" bvhcmp "$tmp/offline.bvh" "$tmp/all.bvh" 0.01; rc=$?
-  check "[ $rc -eq 0 ]" "240 Hz: every frame, recording = offline retarget of the take (1% of body height)"
-else
-  # the machine stalled the daemon for more than a frame period: it kept
-  # the newest; compare with what it solved, as at --rate max
-  echo "# 240 Hz: $ov frames overrun (a loaded machine); comparing with the frames solved"
-  check "[ $ov -le 24 ]" "240 Hz: at most 10% overrun"
-  "$tool" subset "$take" "$tmp/all.jsonl" "$tmp/all-input.bvh" > /dev/null &&
-    "$offline" "$tmp/all-input.bvh" -o "$tmp/offline.bvh" --scale "$scale" --budget-ms 0 -q
-  "$tool" bvhcmp "$tmp/offline.bvh" "$tmp/all.bvh" 0.01; rc=$?
-  check "[ $rc -eq 0 ]" "240 Hz: recording = offline retarget of the frames solved (1% of body height)"
-fi
+# a stalled daemon keeps the newest frame (a loaded machine): what it
+# solved is then a subset of the take, in order
+echo "# 240 Hz: $ov frames overrun"
+check "[ $(lines $tmp/all.jsonl) -eq $((241 - ov)) ]" "240 Hz: every frame not overrun is published and recorded"
+"$tool" subset "$take" "$tmp/all.jsonl" "$tmp/all-input.bvh" > /dev/null &&
+  "$offline" "$tmp/all-input.bvh" -o "$tmp/offline.bvh" --scale "$scale" --budget-ms 0 -q
+"$tool" bvhcmp "$tmp/offline.bvh" "$tmp/all.bvh" 0.001; rc=$?
+check "[ $rc -eq 0 ]" "240 Hz: recording = offline retarget of the frames solved, every frame (0.1% of body height)"
 check "[ $(counter stream.actor1.sessions) -eq 1 ]" "a second retarget-send is a new session"
 "$ctl" --control "$tmp/control" status > "$tmp/status"
 check "grep -q 'actor1: profile default' $tmp/status && grep -q 'receive->publish us p50' $tmp/status && grep -q 'drops: late' $tmp/status" "retargetctl status shows the stream"
@@ -135,12 +132,14 @@ stop_daemon
 
 # --------------------------------- onto another skeleton: --target, --map
 # CMU's MotionBuilder skeleton onto its 3dsMax one (other bone lengths,
-# other names). The daemon sees positions only (rt_retarget_pose without
-# source rotations), so a cold start begins from the source's own pose
-# rather than the offline tool's rotation transfer; at the take's T-pose
-# cut (frame 1) it lands a few percent away and the temporal term brings
-# it back within 1% in about half a second (measured: 6.3% at frame 1,
-# 0.95% at frame 59, 0.01% by frame 180). Checked: within 1% from frame 60.
+# other names, other rest offsets). The daemon sees positions only
+# (rt_retarget_pose without source rotations); the offline tool reads the
+# rotations, but a cold start (frame 0, the take's T-pose cut at frame 1)
+# begins from the source's points on both, so they end at the same
+# solution from the first frame. (When the offline tool started from the
+# rotation-transfer pose the two were 6.2% of the body height apart at
+# frame 1, and it took the temporal term half a second to bring them
+# within 1%.)
 tgt=$data/cmu-3dsmax_131_01-short.bvh map=$data/cmu-mb-to-3dsmax.map
 start_daemon --target "$tgt" --map "$map" --budget-ms 1000
 "$sub" --from "127.0.0.1:$port" --record "$tmp/tgt.bvh" --jsonl "$tmp/tgt.jsonl" --timeout 1.5 -q &
@@ -149,14 +148,10 @@ sleep 0.3
 "$send" "$take" --to "127.0.0.1:$port" --stream mapped --rate 240 -q
 wait $spid
 show mapped
-if [ "$(counter stream.mapped.drop.overrun)" -eq 0 ]; then
-  "$offline" "$take" -o "$tmp/tgt-offline.bvh" --target "$tgt" --map "$map" --budget-ms 0 -q
-else
-  "$tool" subset "$take" "$tmp/tgt.jsonl" "$tmp/tgt-input.bvh" > /dev/null &&
-    "$offline" "$tmp/tgt-input.bvh" -o "$tmp/tgt-offline.bvh" --target "$tgt" --map "$map" --budget-ms 0 -q
-fi
-"$tool" bvhcmp "$tmp/tgt-offline.bvh" "$tmp/tgt.bvh" 0.01 60; rc=$?
-check "[ $rc -eq 0 ]" "--target --map: recording = offline retarget from frame 60 on (1% of body height)"
+"$tool" subset "$take" "$tmp/tgt.jsonl" "$tmp/tgt-input.bvh" > /dev/null &&
+  "$offline" "$tmp/tgt-input.bvh" -o "$tmp/tgt-offline.bvh" --target "$tgt" --map "$map" --budget-ms 0 -q
+"$tool" bvhcmp "$tmp/tgt-offline.bvh" "$tmp/tgt.bvh" 0.001; rc=$?
+check "[ $rc -eq 0 ]" "--target --map: recording = offline retarget of the frames solved, every frame (0.1% of body height)"
 check "[ $(grep -c 'End Site' $tmp/tgt.bvh) -eq $(grep -c 'End Site' $tgt) ]" "--target: the target's End Sites are in the recording"
 stop_daemon
 
@@ -172,16 +167,12 @@ sleep 0.3
 "$send" "$take" --to "127.0.0.1:$port" --stream paper --rate 240 -q
 wait $spid
 show paper
-if [ "$(counter stream.paper.drop.overrun)" -eq 0 ]; then
-  cp "$take" "$tmp/paper-input.bvh"
-else
-  "$tool" subset "$take" "$tmp/paper.jsonl" "$tmp/paper-input.bvh" > /dev/null
-fi
+"$tool" subset "$take" "$tmp/paper.jsonl" "$tmp/paper-input.bvh" > /dev/null
 "$offline" "$tmp/paper-input.bvh" -o "$tmp/paper-offline.bvh" --scale "$scale" --budget-ms 0 --paper -q
 "$offline" "$tmp/paper-input.bvh" -o "$tmp/fast-offline.bvh" --scale "$scale" --budget-ms 0 -q
-"$tool" bvhcmp "$tmp/paper-offline.bvh" "$tmp/paper.bvh" 0.01 60; rc=$?
-check "[ $rc -eq 0 ]" "--paper: recording = offline retarget --paper from frame 60 on (1% of body height)"
-"$tool" bvhcmp "$tmp/fast-offline.bvh" "$tmp/paper.bvh" 0.0001 60 > /dev/null; rc=$?
+"$tool" bvhcmp "$tmp/paper-offline.bvh" "$tmp/paper.bvh" 0.01; rc=$?
+check "[ $rc -eq 0 ]" "--paper: recording = offline retarget --paper of the frames solved, every frame (1% of body height)"
+"$tool" bvhcmp "$tmp/fast-offline.bvh" "$tmp/paper.bvh" 0.0001 > /dev/null; rc=$?
 check "[ $rc -ne 0 ]" "--paper: the recording is not the fast solver's"
 stop_daemon
 "$rd" --solver slow --control "$tmp/c1" 2> "$tmp/err"; rc=$?

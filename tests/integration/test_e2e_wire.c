@@ -19,7 +19,9 @@
 #include "rdt.h"
 #include "rt_math.h"
 
-#define TOL 0.01
+/* every joint of every pose within 0.1% of the body height of the offline
+ * run (measured: 0.0000%; PROTOCOL.md "Positions only") */
+#define TOL 0.001
 
 static const char *const scales[] = {"*ForeArm=1.35", NULL};
 
@@ -72,7 +74,7 @@ static void compare(const char *what, rdt_sstream *st, const rdt_offline *off, i
 	rdt_note("%s: %ld poses, joint position error vs offline: max %.4f%% mean %.4f%% of body "
 		 "height (%.2f units); FK of rotations vs positions: max %.2e units",
 		 what, n, 100 * worst, n ? 100 * sum / n : 0.0, off->height, fkw);
-	RDT_CHECK(worst <= TOL, "%s: max error %.4f of the body height > %.2f", what, worst, TOL);
+	RDT_CHECK(worst <= TOL, "%s: max error %.4f of the body height > %.4f", what, worst, TOL);
 	RDT_CHECK(fkw <= 1e-4 * off->height, "%s: FK of rotations is %.3g units off the positions",
 		  what, fkw);
 }

@@ -211,22 +211,36 @@ static void test_bvh_output_roundtrip(void **state)
 }
 
 /* A live stream delivers positions only: retargeting them must give the
- * pose the channels give, up to the twists it cannot know (which do not
- * move joints). */
-static void test_positions_only(void **state)
+ * pose the channels give, from the first frame, up to the twists it cannot
+ * know (which do not move joints): on the source's own skeleton with
+ * longer forearms, and on another one (CMU's MotionBuilder skeleton onto
+ * its 3dsMax one through a map: other rest offsets, where a cold start
+ * from the rotation-transfer pose used to end 6.2% of the body height
+ * away). Returns the largest joint difference over all frames, in body
+ * heights (the target's FK, every joint). */
+static double positions_vs_channels(const char *tgt_path, const char *map_path, const char *scale)
 {
-	(void)state;
-	rt_bvh src;
+	rt_bvh src, tb;
 	rt_err err;
 	assert_int_equal(rt_bvh_load(fixtures[0], &src, &err), 0);
 	rt_skeleton tgt = src.skel;
-	assert_true(rt_skel_scale_arg(&tgt, "*ForeArm=1.35", &err) > 0);
 	int map[RT_MAX_JOINTS];
-	for (int j = 0; j < RT_MAX_JOINTS; j++)
-		map[j] = j;
+	if (tgt_path) {
+		assert_int_equal(rt_bvh_load(tgt_path, &tb, &err), 0);
+		tgt = tb.skel;
+		rt_bvh_free(&tb);
+		static rt_namemap m;
+		assert_int_equal(rt_namemap_load(map_path, &m, &err), 0);
+		assert_int_equal(rt_match_joints(&src.skel, &tgt, &m, tgt_path, map, &err), 0);
+	} else {
+		for (int j = 0; j < RT_MAX_JOINTS; j++)
+			map[j] = j;
+	}
+	if (scale)
+		assert_true(rt_skel_scale_arg(&tgt, scale, &err) > 0);
 	rt_rig rig;
 	assert_int_equal(rt_rig_build(&rig, &src.skel, &tgt, map, &err), 0);
-	double H = height_of(&src);
+	const double H = rig.height_tgt;
 	rt_retarget_opts o;
 	rt_retarget_opts_default(&o);
 	o.budget_ms = 0;
@@ -239,6 +253,8 @@ static void test_positions_only(void **state)
 	double(*end)[3] = calloc(RT_MAX_JOINTS, sizeof *end);
 	double(*pa)[3] = calloc(RT_MAX_JOINTS, sizeof *pa);
 	double(*pb)[3] = calloc(RT_MAX_JOINTS, sizeof *pb);
+	double(*ea)[3] = calloc(RT_MAX_JOINTS, sizeof *ea);
+	double(*eb)[3] = calloc(RT_MAX_JOINTS, sizeof *eb);
 	double worst = 0;
 	for (int f = 0; f < src.nframes; f++) {
 		const double *sf = src.motion + (size_t)f * src.skel.nchannels;
@@ -246,25 +262,16 @@ static void test_positions_only(void **state)
 		rt_skel_fk(&src.skel, sf, pos, NULL, end);
 		assert_int_equal(rt_retarget_pose(&b, (const double(*)[3])pos, (const double(*)[3])end,
 						  NULL, fb, NULL), 0);
-		rt_skel_fk(&tgt, fa, pa, NULL, NULL);
-		rt_skel_fk(&tgt, fb, pb, NULL, NULL);
-		for (int j = 0; j < tgt.njoints; j++)
+		rt_skel_fk(&tgt, fa, pa, NULL, ea);
+		rt_skel_fk(&tgt, fb, pb, NULL, eb);
+		for (int j = 0; j < tgt.njoints; j++) {
 			worst = fmax(worst, rt_v3dist(pa[j], pb[j]) / H);
+			if (tgt.joints[j].has_end)
+				worst = fmax(worst, rt_v3dist(ea[j], eb[j]) / H);
+		}
 	}
-	print_message("positions-only vs channels: max joint difference %.3g H\n", worst);
-	assert_true(worst < 0.01);
-	/* the baseline needs rotations */
-	rt_retargeter c;
-	o.method = RT_METHOD_ROTATIONS;
-	assert_int_equal(rt_retargeter_init(&c, &rig, &o, &err), 0);
-	assert_int_equal(rt_retarget_pose(&c, (const double(*)[3])pos, NULL, NULL, fb, NULL),
-			 RT_ERR_INVALID);
-	pos[3][1] = NAN;
-	assert_int_equal(rt_retarget_pose(&b, (const double(*)[3])pos, NULL, NULL, fb, NULL),
-			 RT_ERR_INVALID);
 	rt_retargeter_free(&a);
 	rt_retargeter_free(&b);
-	rt_retargeter_free(&c);
 	rt_rig_free(&rig);
 	rt_bvh_free(&src);
 	free(fa);
@@ -273,6 +280,53 @@ static void test_positions_only(void **state)
 	free(end);
 	free(pa);
 	free(pb);
+	free(ea);
+	free(eb);
+	return worst;
+}
+
+static void test_positions_only(void **state)
+{
+	(void)state;
+	/* measured: 4.1e-16 and 3.6e-16 (the same solves; the twists the positions
+	 * do not carry move no joint); allowed 1e-9 */
+	double w1 = positions_vs_channels(NULL, NULL, "*ForeArm=1.35");
+	print_message("positions-only vs channels, forearms 1.35: max joint difference %.3g H\n", w1);
+	assert_true(w1 < 1e-9);
+	double w2 = positions_vs_channels(fixtures[1], RT_TEST_DATA "/cmu-mb-to-3dsmax.map", NULL);
+	print_message("positions-only vs channels, onto the 3dsMax skeleton: max joint difference "
+		      "%.3g H\n", w2);
+	assert_true(w2 < 1e-9);
+
+	/* the baseline needs rotations; a NaN is refused */
+	rt_bvh src;
+	rt_err err;
+	assert_int_equal(rt_bvh_load(fixtures[0], &src, &err), 0);
+	int map[RT_MAX_JOINTS];
+	for (int j = 0; j < RT_MAX_JOINTS; j++)
+		map[j] = j;
+	rt_rig rig;
+	assert_int_equal(rt_rig_build(&rig, &src.skel, &src.skel, map, &err), 0);
+	rt_retarget_opts o;
+	rt_retarget_opts_default(&o);
+	double(*pos)[3] = calloc(RT_MAX_JOINTS, sizeof *pos);
+	double *fb = calloc((size_t)src.skel.nchannels, sizeof(double));
+	rt_skel_fk(&src.skel, src.motion, pos, NULL, NULL);
+	rt_retargeter b, c;
+	assert_int_equal(rt_retargeter_init(&b, &rig, &o, &err), 0);
+	o.method = RT_METHOD_ROTATIONS;
+	assert_int_equal(rt_retargeter_init(&c, &rig, &o, &err), 0);
+	assert_int_equal(rt_retarget_pose(&c, (const double(*)[3])pos, NULL, NULL, fb, NULL),
+			 RT_ERR_INVALID);
+	pos[3][1] = NAN;
+	assert_int_equal(rt_retarget_pose(&b, (const double(*)[3])pos, NULL, NULL, fb, NULL),
+			 RT_ERR_INVALID);
+	rt_retargeter_free(&b);
+	rt_retargeter_free(&c);
+	rt_rig_free(&rig);
+	rt_bvh_free(&src);
+	free(pos);
+	free(fb);
 }
 
 static void test_nan_frame_rejected(void **state)

@@ -107,7 +107,7 @@ check "[ $(lines $tmp/max.jsonl) -eq ${out:-x} ]" "--rate max: every published p
 check "[ $rc -eq 0 ]" "--rate max: recording = offline retarget of the frames solved, every frame (0.1% of body height)"
 
 # ---------------------------------------------- end to end, every frame
-ov0=$(counter stream.actor1.drop.overrun)
+ov0=$(counter stream.actor1.drop.overrun) out0=$(counter stream.actor1.frames_out)
 "$sub" --from "127.0.0.1:$port" --stream actor1 --record "$tmp/all.bvh" --jsonl "$tmp/all.jsonl" \
   --timeout 1.5 -q &
 spid=$!
@@ -115,11 +115,11 @@ sleep 0.3
 "$send" "$take" --to "127.0.0.1:$port" --stream actor1 --rate 240 -q
 wait $spid
 show actor1
-ov=$(( $(counter stream.actor1.drop.overrun) - ov0 ))
+ov=$(( $(counter stream.actor1.drop.overrun) - ov0 )) out=$(( $(counter stream.actor1.frames_out) - out0 ))
 # a stalled daemon keeps the newest frame (a loaded machine): what it
 # solved is then a subset of the take, in order
-echo "# 240 Hz: $ov frames overrun"
-check "[ $(lines $tmp/all.jsonl) -eq $((241 - ov)) ]" "240 Hz: every frame not overrun is published and recorded"
+echo "# 240 Hz: daemon solved $out, dropped $ov as overrun"
+check "[ $((out + ov)) -eq 241 ] && [ $(lines $tmp/all.jsonl) -eq $out ]" "240 Hz: solved + overrun = 241 frames, every published pose recorded"
 "$tool" subset "$take" "$tmp/all.jsonl" "$tmp/all-input.bvh" > /dev/null &&
   "$offline" "$tmp/all-input.bvh" -o "$tmp/offline.bvh" --scale "$scale" --budget-ms 0 -q
 "$tool" bvhcmp "$tmp/offline.bvh" "$tmp/all.bvh" 0.001; rc=$?

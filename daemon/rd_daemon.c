@@ -30,22 +30,33 @@
 #include <systemd/sd-daemon.h>
 
 #include "rd_daemon.h"
+#include "rt_solver.h"
 
 #define RD_STATUS_MS 2000 /* STATUS= period */
+
+static const char *endpoint(rd_daemon *d)
+{
+	for (int i = 0; i < d->ninputs; i++)
+		if (d->in[i].ops->endpoint && d->in[i].ops->endpoint(d->in[i].self))
+			return d->in[i].ops->endpoint(d->in[i].self);
+	return "(nothing)";
+}
 
 static void notify_status(rd_daemon *d, const char *extra)
 {
 	if (!d->notify)
 		return;
 	uint64_t drops = 0;
-	for (int i = 0; i < RD_BAD_COUNT_; i++)
-		drops += d->bad[i];
+	for (int i = 0; i < d->ninputs; i++)
+		if (d->in[i].ops->dropped)
+			drops += d->in[i].ops->dropped(d->in[i].self);
 	for (int i = 0; i < d->max_streams; i++)
 		if (d->streams && d->streams[i])
 			for (int r = 0; r < RD_DROP_COUNT_; r++)
 				drops += d->streams[i]->drops[r];
+	const int receivers = rd_outputs_receivers(d, NULL); /* subscribers */
 	sd_notifyf(0, "%sSTATUS=%d streams, %d subscribers, %llu dropped; UDP %s", extra ? extra : "",
-		   d->nstreams, d->nsubs, (unsigned long long)drops, d->listen_name);
+		   d->nstreams, receivers, (unsigned long long)drops, endpoint(d));
 }
 
 static void on_signal(void *ctx, int signo)
@@ -72,10 +83,13 @@ static void on_tick(void *ctx, int fd, uint32_t events)
 	}
 	int64_t now = rt_now_ns();
 	rd_streams_tick(d, now);
-	rd_subs_tick(d, now);
+	for (int i = 0; i < d->noutputs; i++)
+		if (d->out[i].ops->tick)
+			d->out[i].ops->tick(d->out[i].self, now);
 	rd_control_tick(d, now);
-	rd_devices_tick(&d->devices, now);
-	rd_cookie_tick(&d->jar, now / 1000000000);
+	for (int i = 0; i < d->ninputs; i++)
+		if (d->in[i].ops->tick)
+			d->in[i].ops->tick(d->in[i].self, now);
 	if (d->notify && now - d->status_ns >= (int64_t)RD_STATUS_MS * 1000000) {
 		d->status_ns = now;
 		notify_status(d, NULL);
@@ -132,25 +146,51 @@ static int watchdog_open(rd_daemon *d, rt_err *err)
 
 static void on_idle(void *ctx) { rd_streams_solve_pending(ctx); }
 
-static void ratelimits(rd_daemon *d)
+/* Open every entry of the tables: publishers first (an input may hand
+ * them a frame as soon as it is open), then inputs, in the tables'
+ * order. */
+static int open_adapters(rd_daemon *d, rt_err *err)
 {
-	rd_ratelimit a = RD_RATELIMIT_INIT(10, 10000), b = RD_RATELIMIT_INIT(20, 10000),
-		      c = RD_RATELIMIT_INIT(10, 10000);
-	d->rl_bad = a;
-	d->rl_stream = b;
-	d->rl_sub = c;
+	for (int i = 0; rd_outputs[i]; i++) {
+		if (d->noutputs == RD_MAX_ADAPTERS)
+			return rt_err_set(err, RT_ERR_LIMIT, "more than %d publishers", RD_MAX_ADAPTERS);
+		rd_output_inst *o = &d->out[d->noutputs];
+		o->ops = rd_outputs[i];
+		o->self = calloc(1, o->ops->size);
+		if (!o->self)
+			return rt_err_set(err, RT_ERR_NOMEM, "out of memory");
+		d->noutputs++; /* closed by rd_daemon_free, also when open fails */
+		int rc = o->ops->open(o->self, d, &d->cfg, err);
+		if (rc)
+			return rc;
+	}
+	for (int i = 0; rd_inputs[i]; i++) {
+		if (d->ninputs == RD_MAX_ADAPTERS)
+			return rt_err_set(err, RT_ERR_LIMIT, "more than %d inputs", RD_MAX_ADAPTERS);
+		rd_input_inst *in = &d->in[d->ninputs];
+		in->ops = rd_inputs[i];
+		in->self = calloc(1, in->ops->size);
+		if (!in->self)
+			return rt_err_set(err, RT_ERR_NOMEM, "out of memory");
+		d->ninputs++;
+		int rc = in->ops->open(in->self, d, &d->cfg, err);
+		if (rc)
+			return rc;
+	}
+	return 0;
 }
 
 int rd_daemon_init(rd_daemon *d, const rd_cli *cli, rt_err *err)
 {
 	memset(d, 0, sizeof *d);
-	d->udp_fd = d->ctl_fd = d->tick_fd = d->wd_fd = -1;
+	d->ctl_fd = d->tick_fd = d->wd_fd = -1;
 	d->notify = getenv("NOTIFY_SOCKET") != NULL;
 	for (int i = 0; i < RD_CTL_MAX; i++)
 		d->ctl[i].fd = -1;
 	d->cli = *cli;
 	d->start_ns = rt_now_ns();
-	ratelimits(d);
+	rd_ratelimit rl = RD_RATELIMIT_INIT(20, 10000);
+	d->rl_stream = rl;
 	/* a configuration that cannot be read or does not hold together is
 	 * bad input (exit 2), whatever the detail */
 	int rc = rd_config_build(&d->cfg, &d->cli, err);
@@ -159,19 +199,12 @@ int rd_daemon_init(rd_daemon *d, const rd_cli *cli, rt_err *err)
 	rd_log_set_level((rd_level)d->cfg.log_level);
 	if ((rc = rd_profiles_load(&d->profiles, &d->cfg, err)))
 		return rc == RT_ERR_NOMEM ? rc : RT_ERR_PARSE;
-	if ((rc = rd_cookie_init(&d->jar, d->start_ns / 1000000000, err)))
-		return rc;
-	d->sources = calloc(RD_SOURCES, sizeof *d->sources);
-	if (!d->sources)
-		return rt_err_set(err, RT_ERR_NOMEM, "out of memory");
-	if ((rc = rd_streams_init(d, err)) || (rc = rd_subs_init(d, err)))
+	if ((rc = rd_streams_init(d, err)))
 		return rc;
 	if ((rc = rd_loop_init(&d->loop, on_signal, d, err)))
 		return rc;
 	d->loop.spin_ns = (int64_t)d->cfg.busy_poll_us * 1000;
-	if ((rc = rd_net_open(d, err)))
-		return rc;
-	if ((rc = rd_loop_add(&d->loop, d->udp_fd, EPOLLIN, rd_net_on_udp, d, err)))
+	if ((rc = open_adapters(d, err)))
 		return rc;
 	if ((rc = rd_control_open(d, err)))
 		return rc;
@@ -180,15 +213,6 @@ int rd_daemon_init(rd_daemon *d, const rd_cli *cli, rt_err *err)
 		return t;
 	d->tick_fd = t;
 	if ((rc = watchdog_open(d, err)))
-		return rc;
-	/* the devices are enumerated (and opened) here: READY=1 follows in
-	 * rd_daemon_run, once everything above is in place */
-	rd_devspecs ds;
-	if ((rc = rd_devices_prepare(&ds, &d->cfg.devices, err)))
-		return rc == RT_ERR_NOMEM ? rc : RT_ERR_PARSE;
-	rd_devsink sink;
-	rd_devices_daemon_sink(&sink, d);
-	if ((rc = rd_devices_init(&d->devices, &d->loop, &sink, &ds, err)))
 		return rc;
 	return 0;
 }
@@ -211,7 +235,7 @@ int rd_daemon_run(rd_daemon *d)
 	}
 	rd_log(RD_LOG_NOTICE,
 	       "retargetd %s listening on %s (UDP), control %s; default profile: %s%s%s; %d stream rules; solver %s, %s kernels",
-	       RD_VERSION, d->listen_name, d->cfg.control, prof, p->nscales ? " (scaled)" : "", others,
+	       RD_VERSION, endpoint(d), d->cfg.control, prof, p->nscales ? " (scaled)" : "", others,
 	       d->cfg.nrules, d->cfg.solver_paper ? "paper" : "fast",
 	       rt_solver_isa_name(rt_solver_isa_default()));
 	if (d->notify) {
@@ -226,22 +250,28 @@ int rd_daemon_run(rd_daemon *d)
 
 void rd_daemon_free(rd_daemon *d)
 {
-	rd_devices_free(&d->devices); /* before the loop and the streams it feeds */
+	/* inputs first (the devices feed streams from their threads' rings),
+	 * in the reverse order of opening */
+	for (int i = d->ninputs - 1; i >= 0; i--) {
+		d->in[i].ops->close(d->in[i].self);
+		free(d->in[i].self);
+	}
+	d->ninputs = 0;
 	rd_control_close(d);
-	if (d->udp_fd >= 0)
-		close(d->udp_fd);
+	for (int i = d->noutputs - 1; i >= 0; i--) {
+		d->out[i].ops->close(d->out[i].self);
+		free(d->out[i].self);
+	}
+	d->noutputs = 0;
+	rd_host_release(d); /* the UDP socket */
 	if (d->tick_fd >= 0)
 		close(d->tick_fd);
 	if (d->wd_fd >= 0)
 		close(d->wd_fd);
-	d->udp_fd = d->tick_fd = d->wd_fd = -1;
+	d->tick_fd = d->wd_fd = -1;
 	rd_loop_free(&d->loop);
 	if (d->streams)
 		rd_streams_free(d);
-	if (d->subs)
-		rd_subs_free(d);
-	free(d->sources);
-	d->sources = NULL;
 	rd_profiles_free(&d->profiles);
 }
 
@@ -270,18 +300,18 @@ static void reload(rd_daemon *d)
 		return;
 	}
 	rd_profiles np;
-	rd_devspecs ds;
 	if (rd_config_build(nc, &d->cli, &err) || rd_profiles_load(&np, nc, &err)) {
 		rd_log(RD_LOG_ERR, "SIGHUP: %s; configuration unchanged", err.msg);
 		free(nc);
 		return;
 	}
-	if (rd_devices_prepare(&ds, &nc->devices, &err)) {
-		rd_log(RD_LOG_ERR, "SIGHUP: %s; configuration unchanged", err.msg);
-		rd_profiles_free(&np);
-		free(nc);
-		return;
-	}
+	for (int i = 0; i < d->ninputs; i++)
+		if (d->in[i].ops->prepare && d->in[i].ops->prepare(d->in[i].self, nc, &err)) {
+			rd_log(RD_LOG_ERR, "SIGHUP: %s; configuration unchanged", err.msg);
+			rd_profiles_free(&np);
+			free(nc);
+			return;
+		}
 	if (strcmp(nc->listen, d->cfg.listen) || strcmp(nc->control, d->cfg.control))
 		rd_log(RD_LOG_WARNING,
 		       "SIGHUP: listen and control take effect at the next start (still %s, %s)",
@@ -305,11 +335,15 @@ static void reload(rd_daemon *d)
 	d->profiles = np;
 	rd_log_set_level((rd_level)d->cfg.log_level);
 	d->loop.spin_ns = (int64_t)d->cfg.busy_poll_us * 1000;
-	rd_subs_resize(d);
+	for (int i = 0; i < d->noutputs; i++)
+		if (d->out[i].ops->reload)
+			d->out[i].ops->reload(d->out[i].self, &d->cfg);
 	d->reloads++;
 	rd_log(RD_LOG_NOTICE, "SIGHUP: configuration reloaded (%d profiles)", d->profiles.n);
 	rd_streams_reprofile(d);
-	rd_devices_apply(&d->devices, &ds);
+	for (int i = 0; i < d->ninputs; i++)
+		if (d->in[i].ops->reload)
+			d->in[i].ops->reload(d->in[i].self, &d->cfg);
 }
 
 /* ------------------------------------------------------ real-time knobs */

@@ -4,8 +4,9 @@
 #include <stdint.h>
 #include <string.h>
 
-#include "rd_config.h"
+#include "rd_config_types.h"
 #include "rd_log.h"
+#include "rd_parse.h"
 
 _Static_assert(RD_S_COUNT_ <= RD_MAX_SETTINGS, "rd_cli.set has a slot per setting");
 

@@ -18,183 +18,125 @@
 #include <sys/un.h>
 #include <unistd.h>
 
-#include "rd_daemon.h"
+#include "rd_control.h"
+
+#include "rd_input.h"
+#include "rd_output.h"
+#include "rd_stream.h"
+#include "rt_solver.h"
 
 #define CTL_TIMEOUT_NS (2 * 1000000000LL)
 
 /* ------------------------------------------------------------ report */
 
-typedef struct sbuf {
-	char *p;
-	size_t n, cap;
-	int oom;
-} sbuf;
+static double ago_s(int64_t now, int64_t t) { return (double)(now - t) * 1e-9; }
 
-static void sb_printf(sbuf *b, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
-static void sb_printf(sbuf *b, const char *fmt, ...)
+/* Every input's and every publisher's part `part` of the report. */
+static void parts(rd_daemon *d, FILE *f, int inputs, int part, int counters)
 {
-	if (b->oom)
-		return;
-	for (;;) {
-		va_list ap;
-		va_start(ap, fmt);
-		int w = vsnprintf(b->p + b->n, b->cap - b->n, fmt, ap);
-		va_end(ap);
-		if (w < 0) {
-			b->oom = 1;
-			return;
-		}
-		if ((size_t)w < b->cap - b->n) {
-			b->n += (size_t)w;
-			return;
-		}
-		size_t nc = b->cap * 2 + (size_t)w;
-		char *np = realloc(b->p, nc);
-		if (!np) {
-			b->oom = 1;
-			return;
-		}
-		b->p = np;
-		b->cap = nc;
+	if (inputs) {
+		for (int i = 0; i < d->ninputs; i++)
+			if (d->in[i].ops->report)
+				d->in[i].ops->report(d->in[i].self, f, part, counters);
+	} else {
+		for (int i = 0; i < d->noutputs; i++)
+			if (d->out[i].ops->report)
+				d->out[i].ops->report(d->out[i].self, f, part, counters);
 	}
 }
 
-static double ago_s(int64_t now, int64_t t) { return (double)(now - t) * 1e-9; }
+static const char *endpoint(rd_daemon *d)
+{
+	for (int i = 0; i < d->ninputs; i++)
+		if (d->in[i].ops->endpoint && d->in[i].ops->endpoint(d->in[i].self))
+			return d->in[i].ops->endpoint(d->in[i].self);
+	return "(nothing)";
+}
 
-static void status(rd_daemon *d, sbuf *b)
+static void status(rd_daemon *d, FILE *b)
 {
 	int64_t now = rt_now_ns();
 	char ab[80];
-	sb_printf(b, "retargetd %s, pid %d, up %.1f s, listening on %s, control %s\n", RD_VERSION,
-		  (int)getpid(), ago_s(now, d->start_ns), d->listen_name, d->cfg.control);
-	sb_printf(b, "budget %.2f ms, solver %s (%s kernels), distance hold %.0f ms, stream timeout %d ms, subscriber timeout %d ms, single-threaded\n",
-		  d->cfg.budget_ms, d->cfg.solver_paper ? "paper" : "fast",
-		  rt_solver_isa_name(rt_solver_isa_default()), d->cfg.hold_ms, d->cfg.stream_timeout_ms,
-		  d->cfg.subscriber_timeout_ms);
-	sb_printf(b,
-		  "datagrams: %llu in (%llu batches, p50 %.0f p99 %.0f per batch), %llu out, %llu send errors\n",
-		  (unsigned long long)d->datagrams_in, (unsigned long long)d->batches,
-		  rd_hist_quantile(&d->batch_hist, 0.5), rd_hist_quantile(&d->batch_hist, 0.99),
-		  (unsigned long long)d->datagrams_out, (unsigned long long)d->send_errors);
-	sb_printf(b, "dropped before a stream:");
-	for (int r = 1; r < RD_BAD_COUNT_; r++)
-		sb_printf(b, " %s %llu", rd_bad_name(r), (unsigned long long)d->bad[r]);
-	sb_printf(b, "\n");
-	sb_printf(b,
-		  "cookies %llu sent, %llu bad echoes; announce requests %llu; reloads %llu; streams retired %llu\n",
-		  (unsigned long long)d->cookies_sent, (unsigned long long)d->cookies_bad,
-		  (unsigned long long)d->announce_requests, (unsigned long long)d->reloads,
-		  (unsigned long long)d->streams_retired);
+	fprintf(b, "retargetd %s, pid %d, up %.1f s, listening on %s, control %s\n", RD_VERSION,
+		(int)getpid(), ago_s(now, d->start_ns), endpoint(d), d->cfg.control);
+	fprintf(b, "budget %.2f ms, solver %s (%s kernels), distance hold %.0f ms, stream timeout %d ms, subscriber timeout %d ms, single-threaded\n",
+		d->cfg.budget_ms, d->cfg.solver_paper ? "paper" : "fast",
+		rt_solver_isa_name(rt_solver_isa_default()), d->cfg.hold_ms, d->cfg.stream_timeout_ms,
+		d->cfg.subscriber_timeout_ms);
+	parts(d, b, 1, RD_REPORT_HEAD, 0);
+	fprintf(b, "reloads %llu; streams retired %llu\n", (unsigned long long)d->reloads,
+		(unsigned long long)d->streams_retired);
+	parts(d, b, 0, RD_REPORT_HEAD, 0);
 
-	sb_printf(b, "\nstreams: %d (max %d)\n", d->nstreams, d->max_streams);
+	fprintf(b, "\nstreams: %d (max %d)\n", d->nstreams, d->max_streams);
 	for (int i = 0; i < d->max_streams; i++) {
 		rd_stream *s = d->streams[i];
 		if (!s)
 			continue;
-		int nsub = 0;
-		for (int k = 0; k < d->sub_cap; k++)
-			if (d->subs[k].used && rd_sub_wants(&d->subs[k], s))
-				nsub++;
-		const char *from = s->local ? s->attached ? "a local device" : "a local device (gone)"
-					    : rd_addr_str(&s->peer, s->peerlen, ab, sizeof ab);
-		sb_printf(b, "  %s: profile %s, session %016llx, from %s, last input %.1f s ago\n",
-			  s->name, s->profile, (unsigned long long)s->session, from,
-			  ago_s(now, s->last_rx_ns));
+		int nsub = rd_outputs_receivers(d, s);
+		const char *from = s->local	  ? s->attached ? "a local device" : "a local device (gone)"
+				   : s->origin ? s->origin(s->origin_ctx, s, ab, sizeof ab)
+					       : "(unknown)";
+		fprintf(b, "  %s: profile %s, session %016llx, from %s, last input %.1f s ago\n",
+			s->name, s->profile, (unsigned long long)s->session, from,
+			ago_s(now, s->last_rx_ns));
 		if (s->rigged)
-			sb_printf(b, "    skeleton %d joints -> target %d joints (%d points), target hash %08x\n",
-				  s->src.njoints, s->rig.tgt.njoints, s->rig.np, s->tgt_hash);
+			fprintf(b, "    skeleton %d joints -> target %d joints (%d points), target hash %08x\n",
+				s->src.njoints, s->rig.tgt.njoints, s->rig.np, s->tgt_hash);
 		else
-			sb_printf(b, "    skeleton %d joints, NOT RETARGETED: %s\n", s->src.njoints,
-				  s->rig_error);
-		sb_printf(b, "    input %s", rd_input_name(s->input));
+			fprintf(b, "    skeleton %d joints, NOT RETARGETED: %s\n", s->src.njoints,
+				s->rig_error);
+		fprintf(b, "    input %s", rd_input_name(s->input));
 		if (s->nanchors)
-			sb_printf(b, ", %d anchors", s->nanchors);
+			fprintf(b, ", %d anchors", s->nanchors);
 		if (s->input == RD_INPUT_DISTANCES)
-			sb_printf(b,
-				  "; distance parts %llu, pairs %llu, frames solved with parts missing %llu; last solve: %d pairs measured%s",
-				  (unsigned long long)s->dist_parts, (unsigned long long)s->dist_pairs,
-				  (unsigned long long)s->dist_partial, s->last.pairs_measured,
-				  s->last.anchored ? ", placed by the anchors" : ", body frame");
+			fprintf(b,
+				"; distance parts %llu, pairs %llu, frames solved with parts missing %llu; last solve: %d pairs measured%s",
+				(unsigned long long)s->dist_parts, (unsigned long long)s->dist_pairs,
+				(unsigned long long)s->dist_partial, s->last.pairs_measured,
+				s->last.anchored ? ", placed by the anchors" : ", body frame");
 		if (s->local)
-			sb_printf(b, "; local source gone %llu times", (unsigned long long)s->sources_gone);
-		sb_printf(b, "\n");
-		sb_printf(b,
-			  "    frames in %llu, out %llu; datagrams %llu; announces %llu; new sessions %llu; lost (sequence gaps) %llu\n",
-			  (unsigned long long)s->frames_in, (unsigned long long)s->frames_out,
-			  (unsigned long long)s->datagrams, (unsigned long long)s->announces,
-			  (unsigned long long)s->sessions, (unsigned long long)s->lost);
-		sb_printf(b, "    drops:");
+			fprintf(b, "; local source gone %llu times", (unsigned long long)s->sources_gone);
+		fprintf(b, "\n");
+		fprintf(b,
+			"    frames in %llu, out %llu; datagrams %llu; announces %llu; new sessions %llu; lost (sequence gaps) %llu\n",
+			(unsigned long long)s->frames_in, (unsigned long long)s->frames_out,
+			(unsigned long long)s->datagrams, (unsigned long long)s->announces,
+			(unsigned long long)s->sessions, (unsigned long long)s->lost);
+		fprintf(b, "    drops:");
 		for (int r = 0; r < RD_DROP_COUNT_; r++)
-			sb_printf(b, " %s %llu", rd_drop_name((rd_drop)r),
-				  (unsigned long long)s->drops[r]);
-		sb_printf(b, "\n");
-		sb_printf(b, "    deadline misses %llu (solver stopped by its deadline %llu)\n",
-			  (unsigned long long)s->deadline_misses,
-			  (unsigned long long)s->solver_deadline_hits);
-		sb_printf(b,
-			  "    retarget (solve + pose) us p50 %.0f p99 %.0f max %.0f; receive->publish us p50 %.0f p99 %.0f max %.0f\n",
-			  rd_hist_quantile(&s->solve_hist, 0.5), rd_hist_quantile(&s->solve_hist, 0.99),
-			  s->solve_hist.max_us, rd_hist_quantile(&s->latency_hist, 0.5),
-			  rd_hist_quantile(&s->latency_hist, 0.99), s->latency_hist.max_us);
-		sb_printf(b, "    subscribers %d, poses sent %llu\n", nsub,
-			  (unsigned long long)s->poses_sent);
+			fprintf(b, " %s %llu", rd_drop_name((rd_drop)r), (unsigned long long)s->drops[r]);
+		fprintf(b, "\n");
+		fprintf(b, "    deadline misses %llu (solver stopped by its deadline %llu)\n",
+			(unsigned long long)s->deadline_misses,
+			(unsigned long long)s->solver_deadline_hits);
+		fprintf(b,
+			"    retarget (solve + pose) us p50 %.0f p99 %.0f max %.0f; receive->publish us p50 %.0f p99 %.0f max %.0f\n",
+			rd_hist_quantile(&s->solve_hist, 0.5), rd_hist_quantile(&s->solve_hist, 0.99),
+			s->solve_hist.max_us, rd_hist_quantile(&s->latency_hist, 0.5),
+			rd_hist_quantile(&s->latency_hist, 0.99), s->latency_hist.max_us);
+		fprintf(b, "    subscribers %d, poses sent %llu\n", nsub,
+			(unsigned long long)s->poses_sent);
 	}
-
-	sb_printf(b,
-		  "\nsubscribers: %d (max %d); %llu total, %llu refused, %llu expired, %llu unsubscribed\n",
-		  d->nsubs, d->cfg.max_subscribers, (unsigned long long)d->subs_total,
-		  (unsigned long long)d->subs_refused, (unsigned long long)d->subs_expired,
-		  (unsigned long long)d->subs_left);
-	for (int i = 0; i < d->sub_cap; i++) {
-		rd_sub *u = &d->subs[i];
-		if (!u->used)
-			continue;
-		const char *c = u->content == 1 ? "rotations" : u->content == 2 ? "positions"
-										 : "rotations+positions";
-		sb_printf(b, "  %s: %s of ", rd_addr_str(&u->addr, u->alen, ab, sizeof ab), c);
-		if (!u->nstreams)
-			sb_printf(b, "all streams");
-		for (int k = 0; k < u->nstreams; k++)
-			sb_printf(b, "%s%s", k ? "," : "", u->streams[k]);
-		int live = 0;
-		for (int k = 0; k < d->max_streams; k++)
-			if (d->streams[k] && rd_sub_wants(u, d->streams[k]))
-				live++;
-		sb_printf(b,
-			  " (%d live); since %.1f s, heartbeat %.1f s ago; poses %llu, datagrams %llu, target skeletons %llu, send errors %llu\n",
-			  live, ago_s(now, u->since_ns), ago_s(now, u->last_hb_ns),
-			  (unsigned long long)u->poses, (unsigned long long)u->datagrams,
-			  (unsigned long long)u->targets, (unsigned long long)u->send_errors);
-	}
+	parts(d, b, 0, RD_REPORT_TAIL, 0);
+	parts(d, b, 1, RD_REPORT_TAIL, 0);
 }
 
 /* "name value" lines, one counter each: for scripts and tests. */
-static void counters(rd_daemon *d, sbuf *b)
+static void counters(rd_daemon *d, FILE *b)
 {
-	char ab[80];
-#define C(name, v) sb_printf(b, "%s %llu\n", name, (unsigned long long)(v))
-	C("datagrams_in", d->datagrams_in);
-	C("datagrams_out", d->datagrams_out);
-	C("send_errors", d->send_errors);
-	for (int r = 1; r < RD_BAD_COUNT_; r++)
-		sb_printf(b, "bad.%s %llu\n", rd_bad_name(r), (unsigned long long)d->bad[r]);
-	C("cookies_sent", d->cookies_sent);
-	C("cookies_bad", d->cookies_bad);
-	C("announce_requests", d->announce_requests);
+	parts(d, b, 1, RD_REPORT_HEAD, 1);
+#define C(name, v) fprintf(b, "%s %llu\n", name, (unsigned long long)(v))
 	C("reloads", d->reloads);
 	C("streams", d->nstreams);
 	C("streams_retired", d->streams_retired);
-	C("subscribers", d->nsubs);
-	C("subscribers_total", d->subs_total);
-	C("subscribers_refused", d->subs_refused);
-	C("subscribers_expired", d->subs_expired);
-	C("subscribers_left", d->subs_left);
 #undef C
+	parts(d, b, 0, RD_REPORT_HEAD, 1);
 	for (int i = 0; i < d->max_streams; i++) {
 		rd_stream *s = d->streams[i];
 		if (!s)
 			continue;
-#define S(key, v) sb_printf(b, "stream.%s.%s %llu\n", s->name, key, (unsigned long long)(v))
+#define S(key, v) fprintf(b, "stream.%s.%s %llu\n", s->name, key, (unsigned long long)(v))
 		S("rigged", s->rigged);
 		S("joints", s->src.njoints);
 		S("target_joints", s->rigged ? s->rig.tgt.njoints : 0);
@@ -222,47 +164,32 @@ static void counters(rd_daemon *d, sbuf *b)
 		S("latency_us_p50", rd_hist_quantile(&s->latency_hist, 0.5));
 		S("latency_us_p99", rd_hist_quantile(&s->latency_hist, 0.99));
 		for (int r = 0; r < RD_DROP_COUNT_; r++)
-			sb_printf(b, "stream.%s.drop.%s %llu\n", s->name, rd_drop_name((rd_drop)r),
-				  (unsigned long long)s->drops[r]);
-		sb_printf(b, "stream.%s.profile %s\n", s->name, s->profile);
-		sb_printf(b, "stream.%s.input %s\n", s->name, rd_input_name(s->input));
+			fprintf(b, "stream.%s.drop.%s %llu\n", s->name, rd_drop_name((rd_drop)r),
+				(unsigned long long)s->drops[r]);
+		fprintf(b, "stream.%s.profile %s\n", s->name, s->profile);
+		fprintf(b, "stream.%s.input %s\n", s->name, rd_input_name(s->input));
 #undef S
 	}
-	for (int i = 0; i < d->sub_cap; i++) {
-		rd_sub *u = &d->subs[i];
-		if (!u->used)
-			continue;
-		const char *a = rd_addr_str(&u->addr, u->alen, ab, sizeof ab);
-		sb_printf(b, "sub.%s.content %u\n", a, u->content);
-		sb_printf(b, "sub.%s.poses %llu\n", a, (unsigned long long)u->poses);
-		sb_printf(b, "sub.%s.datagrams %llu\n", a, (unsigned long long)u->datagrams);
-		sb_printf(b, "sub.%s.targets %llu\n", a, (unsigned long long)u->targets);
-		sb_printf(b, "sub.%s.send_errors %llu\n", a, (unsigned long long)u->send_errors);
-	}
+	parts(d, b, 0, RD_REPORT_TAIL, 1);
+	parts(d, b, 1, RD_REPORT_TAIL, 1);
 }
 
 char *rd_status_text(rd_daemon *d, int want_counters)
 {
-	sbuf b = {.cap = 16384};
-	b.p = malloc(b.cap);
-	if (!b.p)
+	char *p = NULL;
+	size_t n = 0;
+	FILE *f = open_memstream(&p, &n);
+	if (!f)
 		return NULL;
-	b.p[0] = 0;
 	if (want_counters)
-		counters(d, &b);
+		counters(d, f);
 	else
-		status(d, &b);
-	char *dev = rd_devices_text(&d->devices, want_counters); /* sensor devices */
-	if (dev)
-		sb_printf(&b, "%s", dev);
-	else
-		b.oom = 1;
-	free(dev);
-	if (b.oom) {
-		free(b.p);
+		status(d, f);
+	if (fclose(f)) {
+		free(p);
 		return NULL;
 	}
-	return b.p;
+	return p;
 }
 
 /* ------------------------------------------------------- connections */

@@ -44,7 +44,9 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "rd_daemon.h"
+#include "rd_stream.h"
+
+#include "rd_output.h"
 #include "rt_math.h"
 
 const char *rd_drop_name(rd_drop r)
@@ -79,7 +81,7 @@ static void point_in(const rd_stream *s, double v[3])
 		rd_to_yup(v);
 }
 
-static double length_in(const rd_stream *s, double d)
+double rd_stream_length_in(const rd_stream *s, double d)
 {
 	(void)s;
 	return d;
@@ -114,20 +116,6 @@ static int take_anchors(rd_stream *s, int n, const double (*a)[3])
 	return changed;
 }
 
-const char *rd_bad_name(int r)
-{
-	if (r < RTW_REJ_COUNT_)
-		return rtw_reject_name((rtw_reject)r);
-	switch (r) {
-	case RD_BAD_RATE: return "rate_limited";
-	case RD_BAD_UNANNOUNCED: return "unannounced";
-	case RD_BAD_ANNOUNCE: return "bad_announce";
-	case RD_BAD_STREAMS_FULL: return "streams_full";
-	case RD_BAD_UNEXPECTED: return "unexpected";
-	case RD_BAD_SUBSCRIBE: return "subscribe_refused";
-	}
-	return "?";
-}
 
 static uint32_t name_hash(const char *s)
 {
@@ -156,10 +144,7 @@ static void unrig(rd_stream *s)
 	}
 	s->rigged = 0;
 	free(s->tgt_frame);
-	free(s->tgt_dgram);
 	s->tgt_frame = NULL;
-	s->tgt_dgram = NULL;
-	s->tgt_parts = 0;
 }
 
 static void stream_free(rd_stream *s)
@@ -191,41 +176,16 @@ rd_stream *rd_stream_find(rd_daemon *d, const char *name)
 
 /* --------------------------------------------------- target skeleton */
 
-typedef struct tgt_emit {
-	rd_stream *s;
-	int overflow;
-} tgt_emit;
-
-static int emit_tgt(void *ctx, const uint8_t *dg, size_t len)
-{
-	tgt_emit *e = ctx;
-	rd_stream *s = e->s;
-	if (s->tgt_parts >= RD_TGT_PARTS) {
-		e->overflow = 1;
-		return 1;
-	}
-	memcpy(s->tgt_dgram[s->tgt_parts], dg, len);
-	s->tgt_len[s->tgt_parts++] = len;
-	return 0;
-}
-
-/* Encode the stream's TargetSkeleton once per rig: it is sent to every
- * subscriber on subscribing and whenever it changes, always the same
- * bytes. */
-static int encode_target(rd_stream *s, const rd_profile *prof, rt_err *err)
+/* The target skeleton as publishers give it out: its End Sites (a
+ * target file's all: the rig only uses those the sender has too; the
+ * sender's own, scaled, otherwise) and its hash, in the stream's axes. */
+static void target_published(rd_stream *s, const rd_profile *prof)
 {
 	const rt_skeleton *t = &s->rig.tgt;
 	const int n = t->njoints;
-	static Retargetd__V1__Joint jv[RTW_MAX_JOINTS];
-	static Retargetd__V1__Joint *jp[RTW_MAX_JOINTS];
-	static char ord[RTW_MAX_JOINTS][4];
-	static char *ordp[RTW_MAX_JOINTS];
-	static protobuf_c_boolean haspos[RTW_MAX_JOINTS], hasend[RTW_MAX_JOINTS];
-	static float endoff[RTW_MAX_JOINTS * 3];
 	static const char *names[RTW_MAX_JOINTS];
 	static int parents[RTW_MAX_JOINTS];
 	static float offs[RTW_MAX_JOINTS][3];
-	int any_end = 0;
 	for (int j = 0; j < n; j++) {
 		const rt_joint *J = &t->joints[j];
 		/* back to the stream's axes: subscribers get what the sender
@@ -233,29 +193,10 @@ static int encode_target(rd_stream *s, const rd_profile *prof, rt_err *err)
 		double o[3] = {J->offset[0], J->offset[1], J->offset[2]};
 		if (s->up_z)
 			rd_from_yup(o);
-		Retargetd__V1__Joint ji = RETARGETD__V1__JOINT__INIT;
-		ji.name = (char *)J->name;
-		ji.parent = J->parent;
-		ji.ox = (float)o[0];
-		ji.oy = (float)o[1];
-		ji.oz = (float)o[2];
-		jv[j] = ji;
-		jp[j] = &jv[j];
 		names[j] = J->name;
 		parents[j] = J->parent;
-		offs[j][0] = ji.ox;
-		offs[j][1] = ji.oy;
-		offs[j][2] = ji.oz;
-		int k = 0;
-		for (int c = 0; c < J->nchan && k < 3; c++)
-			if (J->chan[c] >= RT_CH_XROT)
-				ord[j][k++] = (char)('X' + (J->chan[c] - RT_CH_XROT));
-		ord[j][k] = 0;
-		ordp[j] = ord[j];
-		haspos[j] = rt_joint_has_pos(J);
-		/* the End Sites of the target: a target file's all (the
-		 * rig only uses those the sender has too), the sender's own
-		 * (scaled) otherwise */
+		for (int i = 0; i < 3; i++)
+			offs[j][i] = (float)o[i];
 		int he;
 		double eo[3];
 		if (prof && prof->has_target) {
@@ -267,46 +208,11 @@ static int encode_target(rd_stream *s, const rd_profile *prof, rt_err *err)
 			if (s->up_z)
 				rd_from_yup(eo);
 		}
-		hasend[j] = he;
+		s->tgt_has_end[j] = (unsigned char)he;
 		for (int i = 0; i < 3; i++)
-			endoff[3 * j + i] = he ? (float)eo[i] : 0.0f;
-		any_end |= he;
+			s->tgt_end[j][i] = he ? (float)eo[i] : 0.0f;
 	}
 	s->tgt_hash = rtw_skeleton_hash(n, names, parents, (const float(*)[3])offs);
-
-	Retargetd__V1__TargetSkeleton ts = RETARGETD__V1__TARGET_SKELETON__INIT;
-	ts.stream = s->name;
-	ts.skeleton_hash = s->tgt_hash;
-	ts.units = (Retargetd__V1__Units)s->units;
-	ts.up = (Retargetd__V1__UpAxis)s->up;
-	ts.njoints = (uint32_t)n;
-	ts.first = 0;
-	ts.n_joints = (size_t)n;
-	ts.joints = jp;
-	ts.n_rotation_order = (size_t)n;
-	ts.rotation_order = ordp;
-	ts.n_has_position = (size_t)n;
-	ts.has_position = haspos;
-	ts.frame_time = s->frame_time;
-	if (any_end) {
-		ts.n_has_end = (size_t)n;
-		ts.has_end = hasend;
-		ts.n_end_offsets = (size_t)n * 3;
-		ts.end_offsets = endoff;
-	}
-	rtw_packet p;
-	rtw_packet_init(&p);
-	p.body_case = RETARGETD__V1__PACKET__BODY_TARGET;
-	p.target = &ts;
-
-	s->tgt_parts = 0;
-	tgt_emit e = {.s = s};
-	int rc = rtw_split(&p, emit_tgt, &e);
-	if (rc || e.overflow)
-		return rt_err_set(err, RT_ERR_LIMIT,
-				  "stream %s: the target skeleton does not fit %d datagrams", s->name,
-				  RD_TGT_PARTS);
-	return 0;
 }
 
 /* ----------------------------------------------------------- rigging */
@@ -345,23 +251,18 @@ static void rig_stream(rd_daemon *d, rd_stream *s)
 	}
 	s->rigged = 1;
 	s->tgt_frame = calloc((size_t)s->rig.tgt.nchannels + 1, sizeof(double));
-	s->tgt_dgram = calloc(RD_TGT_PARTS, sizeof *s->tgt_dgram);
-	if (!s->tgt_frame || !s->tgt_dgram) {
+	if (!s->tgt_frame) {
 		rc = rt_err_set(&err, RT_ERR_NOMEM, "out of memory");
 		unrig(s);
 		goto fail;
 	}
-	rc = encode_target(s, prof, &err);
-	if (rc) {
-		unrig(s);
-		goto fail;
-	}
+	target_published(s, prof);
 	s->tgt_gen = ++d->gen_counter;
 	s->rebuilds++;
 	apply_anchors(s);
 	rd_log(RD_LOG_INFO, "stream %s: %d joints, profile %s -> %d target joints, %d points", s->name,
 	       s->src.njoints, s->profile, s->rig.tgt.njoints, s->rig.np);
-	rd_subs_stream_changed(d, s);
+	rd_outputs_stream_changed(d, s);
 	return;
 fail:
 	(void)rc;
@@ -375,7 +276,7 @@ fail:
 
 static void forget_frames(rd_stream *s)
 {
-	rtw_asm_reset(&s->fasm);
+	s->frames_epoch++; /* inputs drop what they were assembling */
 	s->have_seq = 0;
 	s->pending = 0;
 	s->input = RD_INPUT_NONE;
@@ -404,83 +305,17 @@ static int old_session(const rd_stream *s, uint64_t session)
 	return 0;
 }
 
-/* The skeleton of a complete announcement (PROTOCOL.md section 4): a leaf
- * joint named "<parent>_end" is its parent's End Site; the channel layout
- * is the sender's if it sent one, else rd_skel_layout's; Y up. Fills the
- * stream's announced-joint maps. */
-static void skeleton_from(rd_stream *s, const rtw_asm *a)
-{
-	rt_skeleton *sk = &s->src;
-	int leaf[RTW_MAX_JOINTS], idx[RTW_MAX_JOINTS];
-	for (int j = 0; j < a->njoints; j++)
-		leaf[j] = 1;
-	for (int j = 1; j < a->njoints; j++)
-		leaf[a->parents[j]] = 0;
-	memset(sk, 0, sizeof *sk);
-	s->ann_njoints = a->njoints;
-	for (int j = 0; j < a->njoints; j++) {
-		int par = a->parents[j];
-		s->ann_joint[j] = -1;
-		s->ann_end[j] = -1;
-		if (j > 0 && leaf[j]) {
-			char want[RTW_MAX_NAME + 8];
-			snprintf(want, sizeof want, "%s_end", a->names[par]);
-			if (!strcmp(want, a->names[j]) && !sk->joints[idx[par]].has_end) {
-				rt_joint *P = &sk->joints[idx[par]];
-				P->has_end = 1;
-				for (int i = 0; i < 3; i++)
-					P->end_offset[i] = a->offsets[j][i];
-				s->ann_end[j] = idx[par];
-				idx[j] = -1;
-				continue;
-			}
-		}
-		int k = sk->njoints++;
-		idx[j] = k;
-		s->ann_joint[j] = k;
-		rt_joint *J = &sk->joints[k];
-		snprintf(J->name, sizeof J->name, "%s", a->names[j]);
-		J->parent = par < 0 ? -1 : idx[par];
-		for (int i = 0; i < 3; i++)
-			J->offset[i] = a->offsets[j][i];
-	}
-	if (s->up_z)
-		rd_skel_to_yup(sk);
-	rd_skel_layout(sk);
-	s->has_layout = a->has_layout;
-	if (!a->has_layout)
-		return;
-	int base = 0;
-	for (int j = 0; j < a->njoints; j++) {
-		if (s->ann_joint[j] < 0)
-			continue;
-		rt_joint *J = &sk->joints[s->ann_joint[j]];
-		int k = 0;
-		if (a->has_position[j]) {
-			J->chan[k++] = RT_CH_XPOS;
-			J->chan[k++] = RT_CH_YPOS;
-			J->chan[k++] = RT_CH_ZPOS;
-		}
-		for (const char *c = a->rot_order[j]; *c && k < 6; c++)
-			J->chan[k++] = (unsigned char)(RT_CH_XROT + (*c - 'X'));
-		J->nchan = k;
-		J->chan_base = base;
-		base += k;
-	}
-	sk->nchannels = base;
-}
-
-static rd_stream *stream_create(rd_daemon *d, const char *name, int64_t now)
+rd_stream *rd_stream_create(rd_daemon *d, const char *name, int64_t now)
 {
 	int slot = -1;
 	for (int i = 0; i < d->max_streams && slot < 0; i++)
 		if (!d->streams[i])
 			slot = i;
-	if (slot < 0)
+	rd_stream *s = slot < 0 ? NULL : calloc(1, sizeof *s);
+	if (!s) {
+		d->streams_full++;
 		return NULL;
-	rd_stream *s = calloc(1, sizeof *s);
-	if (!s)
-		return NULL;
+	}
 	s->idx = slot;
 	snprintf(s->name, sizeof s->name, "%s", name);
 	s->name_hash = name_hash(name);
@@ -493,25 +328,15 @@ static rd_stream *stream_create(rd_daemon *d, const char *name, int64_t now)
 	return s;
 }
 
-/* What an announcement says, whoever made it: a UDP Announce or a local
- * source (rd_stream_local). */
-typedef struct stream_ann {
-	uint64_t session;
-	uint32_t hash;
-	int units, up;
-	float frame_time;
-	int has_layout;
-	int nanchors;
-	double anchors[RTW_MAX_ANCHORS][3];
-} stream_ann;
 
 /* A complete announcement for stream s (which may be new): a new session
  * or a new skeleton resets the stream (PROTOCOL.md section 2); a repeat
  * changes nothing but the anchors. Returns 1 when the skeleton is to be
  * (re)built: the caller then fills s->src and the announced-joint maps and
  * calls rig_stream. */
-static int announce(rd_stream *s, const stream_ann *an)
+int rd_stream_announce(rd_daemon *d, rd_stream *s, const rd_stream_ann *an)
 {
+	(void)d;
 	int is_new = s->ann_njoints == 0;
 	int anchors_changed = take_anchors(s, an->nanchors, an->anchors);
 	if (!is_new && an->hash == s->src_hash && an->session == s->session) {
@@ -547,177 +372,29 @@ static int announce(rd_stream *s, const stream_ann *an)
 	return 1;
 }
 
-static void anchors_of(stream_ann *an, int n, const float (*a)[3])
+void rd_stream_set_skeleton(rd_daemon *d, rd_stream *s, const rt_skeleton *src, int nann,
+			    const int *ann_joint, const int *ann_end)
 {
-	an->nanchors = n;
-	for (int k = 0; k < n; k++)
-		for (int i = 0; i < 3; i++)
-			an->anchors[k][i] = a[k][i];
-}
-
-/* A complete UDP announcement a for stream s. */
-static void apply_announce(rd_daemon *d, rd_stream *s, const rtw_asm *a)
-{
-	stream_ann an = {
-		.session = a->session,
-		.hash = a->skeleton_hash,
-		.units = a->units,
-		.up = a->up,
-		.frame_time = a->frame_time,
-		.has_layout = a->has_layout,
-	};
-	anchors_of(&an, a->nanchors, (const float(*)[3])a->anchors);
-	s->local = 0; /* a UDP sender's from now on */
-	if (announce(s, &an)) {
-	skeleton_from(s, a);
+	s->src = *src;
+	if (s->up_z)
+		rd_skel_to_yup(&s->src);
+	if (s->src.nchannels <= 0)
+		rd_skel_layout(&s->src);
+	s->ann_njoints = nann;
+	memcpy(s->ann_joint, ann_joint, sizeof s->ann_joint[0] * (size_t)nann);
+	memcpy(s->ann_end, ann_end, sizeof s->ann_end[0] * (size_t)nann);
 	rig_stream(d, s);
 }
-}
 
-/* Reassembly of announcements for streams not known yet: a small pool,
- * so a stream is created only when its whole announcement is in. */
-static rtw_asm *pool_asm(rd_daemon *d, const char *name, int64_t now)
+void rd_stream_anchors(rd_stream *s, int n, const double (*a)[3])
 {
-	rd_pending_announce *lru = NULL;
-	for (int i = 0; i < RD_ANNOUNCE_POOL; i++) {
-		rd_pending_announce *e = &d->pool[i];
-		if (e->used && !strcmp(e->name, name)) {
-			e->last_ns = now;
-			return &e->a;
-		}
-		if (!lru || !e->used || (lru->used && e->last_ns < lru->last_ns))
-			lru = e;
+	if (take_anchors(s, n, a)) {
+		rd_log(RD_LOG_NOTICE, "stream %s: anchors changed (%d)", s->name, s->nanchors);
+		apply_anchors(s);
 	}
-	lru->used = 1;
-	snprintf(lru->name, sizeof lru->name, "%s", name);
-	lru->last_ns = now;
-	rtw_asm_reset(&lru->a);
-	return &lru->a;
 }
 
-static void pool_release(rd_daemon *d, const char *name)
-{
-	for (int i = 0; i < RD_ANNOUNCE_POOL; i++)
-		if (d->pool[i].used && !strcmp(d->pool[i].name, name))
-			d->pool[i].used = 0;
-}
-
-void rd_stream_on_announce(rd_daemon *d, const rtw_packet *p, const struct sockaddr_storage *from,
-			   socklen_t flen, int64_t rx_ns, size_t dlen)
-{
-	(void)dlen;
-	const Retargetd__V1__Announce *an = p->announce;
-	char ab[80];
-	rd_stream *s = rd_stream_find(d, an->stream);
-	if (s && s->local && s->attached) {
-		d->bad[RD_BAD_ANNOUNCE]++;
-		rd_log_rl(&d->rl_stream, RD_LOG_WARNING,
-			  "stream %s: announcement from %s refused: a local device feeds it",
-			  an->stream, rd_addr_str(from, flen, ab, sizeof ab));
-		return;
-	}
-	rtw_asm *a = s ? &s->ann : pool_asm(d, an->stream, rx_ns);
-	if (s) {
-		/* no stale-session check here: if two senders use one name,
-		 * the latest announcement wins (PROTOCOL.md section 2) */
-		s->datagrams++;
-		s->announces++;
-		s->last_rx_ns = rx_ns;
-	}
-	rtw_asm_result r = rtw_asm_add(a, p);
-	switch (r) {
-	case RTW_ASM_PARTIAL:
-		return;
-	case RTW_ASM_DUPLICATE:
-		/* the periodic repeat of what is in place: only its anchors
-		 * may have moved */
-		if (s && an->session == s->session && an->skeleton_hash == s->src_hash &&
-		    s->ann_njoints) {
-			stream_ann sa;
-			float f[RTW_MAX_ANCHORS][3];
-			int n = (int)(an->n_anchors / 3);
-			for (int k = 0; k < 3 * n; k++)
-				f[k / 3][k % 3] = an->anchors[k];
-			anchors_of(&sa, n, (const float(*)[3])f);
-			if (take_anchors(s, sa.nanchors, (const double(*)[3])sa.anchors)) {
-				rd_log(RD_LOG_NOTICE, "stream %s: anchors changed (%d)", s->name,
-				       s->nanchors);
-				apply_anchors(s);
-			}
-		}
-		return;
-	case RTW_ASM_COMPLETE:
-		break;
-	default:
-		d->bad[RD_BAD_ANNOUNCE]++;
-		rd_log_rl(&d->rl_stream, RD_LOG_WARNING, "stream %s: announcement from %s refused: %s",
-			  an->stream, rd_addr_str(from, flen, ab, sizeof ab),
-			  rtw_asm_result_name(r));
-		if (r == RTW_ASM_INVALID || r == RTW_ASM_MISMATCH)
-			rtw_asm_reset(a);
-		return;
-	}
-	if (!s) {
-		s = stream_create(d, an->stream, rx_ns);
-		if (!s) {
-			pool_release(d, an->stream);
-			d->bad[RD_BAD_STREAMS_FULL]++;
-			rd_log_rl(&d->rl_stream, RD_LOG_WARNING,
-				  "stream %s from %s refused: max_streams (%d) reached", an->stream,
-				  rd_addr_str(from, flen, ab, sizeof ab), d->max_streams);
-			return;
-		}
-		s->ann = *a;
-		pool_release(d, an->stream);
-		s->datagrams++;
-		s->announces++;
-		rd_log(RD_LOG_INFO, "stream %s announced by %s (session %016llx)", s->name,
-		       rd_addr_str(from, flen, ab, sizeof ab), (unsigned long long)s->ann.session);
-	}
-	s->peer = *from;
-	s->peerlen = flen;
-	apply_announce(d, s, &s->ann);
-}
-
-/* ------------------------------------------------------------- frames */
-
-/* Ask the sender of a frame we cannot place to announce its stream: at
- * most once per RD_AREQ_GAP_MS per (source, stream), and never larger than
- * the frame that caused it (no amplification to a spoofed address). */
-static void request_announce(rd_daemon *d, const char *stream, const struct sockaddr_storage *from,
-			     socklen_t flen, int64_t now, size_t dlen)
-{
-	unsigned char k[19 + RTW_MAX_NAME + 1];
-	memset(k, 0, sizeof k);
-	k[0] = (unsigned char)from->ss_family;
-	if (from->ss_family == AF_INET) {
-		const struct sockaddr_in *a = (const struct sockaddr_in *)from;
-		memcpy(k + 1, &a->sin_port, 2);
-		memcpy(k + 3, &a->sin_addr, 4);
-	} else if (from->ss_family == AF_INET6) {
-		const struct sockaddr_in6 *a = (const struct sockaddr_in6 *)from;
-		memcpy(k + 1, &a->sin6_port, 2);
-		memcpy(k + 3, &a->sin6_addr, 16);
-	}
-	size_t nl = strlen(stream);
-	memcpy(k + 19, stream, nl);
-	uint64_t key = rd_siphash(d->jar.key[0], k, 19 + nl);
-	int slot = (int)(key % RD_AREQ_SLOTS);
-	if (d->areq[slot].key == key && now - d->areq[slot].ns < RD_AREQ_GAP_MS * 1000000LL)
-		return;
-	d->areq[slot].key = key;
-	d->areq[slot].ns = now;
-	Retargetd__V1__AnnounceRequest ar = RETARGETD__V1__ANNOUNCE_REQUEST__INIT;
-	ar.stream = (char *)stream;
-	rtw_packet p;
-	rtw_packet_init(&p);
-	p.body_case = RETARGETD__V1__PACKET__BODY_ANNOUNCE_REQUEST;
-	p.announce_request = &ar;
-	if (rd_net_reply(d, from, flen, &p, dlen))
-		d->announce_requests++;
-}
-
-static void drop(rd_daemon *d, rd_stream *s, rd_drop why)
+void rd_stream_drop(rd_daemon *d, rd_stream *s, rd_drop why)
 {
 	s->drops[why]++;
 	if (why >= RD_DROP_STALE_SESSION)
@@ -725,103 +402,39 @@ static void drop(rd_daemon *d, rd_stream *s, rd_drop why)
 			  rd_drop_name(why));
 }
 
-/* The stream a frame or distance frame (what) names, counted as one more
- * datagram of it; or NULL when it cannot be taken: an unannounced stream
- * (counted, and its sender asked to announce), an older session's frame,
- * or a restarted sender or new skeleton whose announcement has not come
- * (yet): frames wait for it (PROTOCOL.md 2). */
-static rd_stream *frame_stream(rd_daemon *d, const char *what, const char *stream,
-			       uint64_t session, uint32_t skeleton_hash,
-			       const struct sockaddr_storage *from, socklen_t flen, int64_t rx_ns,
-			       size_t dlen)
+rd_drop rd_stream_source_check(rd_stream *s, uint64_t session, uint32_t hash)
 {
-	rd_stream *s = rd_stream_find(d, stream);
-	if (!s) {
-		d->bad[RD_BAD_UNANNOUNCED]++;
-		rd_log_rl(&d->rl_stream, RD_LOG_NOTICE,
-			  "%s of unannounced stream %s: asking its sender to announce", what, stream);
-		request_announce(d, stream, from, flen, rx_ns, dlen);
-		return NULL;
-	}
 	s->datagrams++;
-	if (session != s->session && old_session(s, session)) {
-		drop(d, s, RD_DROP_STALE_SESSION);
-		return NULL;
-	}
-	if (session != s->session || skeleton_hash != s->src_hash) {
-		drop(d, s, RD_DROP_NOT_ANNOUNCED);
-		if (!(s->local && s->attached)) /* whose name a device holds */
-			request_announce(d, s->name, from, flen, rx_ns, dlen);
-		return NULL;
-	}
-	return s;
+	if (session != s->session && old_session(s, session))
+		return RD_DROP_STALE_SESSION;
+	if (session != s->session || hash != s->src_hash)
+		return RD_DROP_NOT_ANNOUNCED;
+	return RD_DROP_COUNT_;
 }
 
-void rd_stream_on_frame(rd_daemon *d, const rtw_packet *p, const struct sockaddr_storage *from,
-			socklen_t flen, int64_t rx_ns, size_t dlen)
+void rd_stream_positions(rd_stream *s, uint64_t seq, int64_t capture_ns, int64_t rx_ns,
+			 const float (*pos)[3])
 {
-	const Retargetd__V1__Frame *f = p->frame;
-	rd_stream *s = frame_stream(d, "frame", f->stream, f->session, f->skeleton_hash, from, flen,
-				    rx_ns, dlen);
-	if (!s)
-		return;
-	s->last_rx_ns = rx_ns;
-	if ((int)f->njoints != s->ann_njoints) {
-		drop(d, s, RD_DROP_JOINTS);
-		return;
-	}
-	if (!s->rigged) {
-		drop(d, s, RD_DROP_NO_RIG);
-		return;
-	}
-	if (s->input == RD_INPUT_DISTANCES) {
-		drop(d, s, RD_DROP_INPUT);
-		return;
-	}
-	if (s->have_seq && f->sequence <= s->last_seq) {
-		s->drops[f->sequence == s->last_seq ? RD_DROP_DUPLICATE : RD_DROP_LATE]++;
-		return;
-	}
-	int fresh = !s->fasm.active || s->fasm.session != f->session ||
-		    s->fasm.sequence != f->sequence;
-	if (fresh && s->fasm.active && s->fasm.nhave < s->fasm.njoints &&
-	    s->fasm.session == f->session && f->sequence > s->fasm.sequence)
-		s->drops[RD_DROP_INCOMPLETE]++;
-	rtw_asm_result r = rtw_asm_add(&s->fasm, p);
-	switch (r) {
-	case RTW_ASM_PARTIAL:
-		return;
-	case RTW_ASM_COMPLETE:
-		/* receive_ns is when the last part came (PROTOCOL.md 5) */
-		s->fasm_rx_ns = rx_ns;
-		break;
-	case RTW_ASM_LATE: s->drops[RD_DROP_LATE]++; return;
-	case RTW_ASM_DUPLICATE: s->drops[RD_DROP_DUPLICATE]++; return;
-	default: drop(d, s, RD_DROP_JOINTS); return;
-	}
-	/* accepted */
 	s->input = RD_INPUT_POSITIONS;
-	if (s->have_seq && f->sequence > s->last_seq + 1)
-		s->lost += f->sequence - s->last_seq - 1;
+	if (s->have_seq && seq > s->last_seq + 1)
+		s->lost += seq - s->last_seq - 1;
 	s->have_seq = 1;
-	s->last_seq = f->sequence;
+	s->last_seq = seq;
 	s->frames_in++;
-	s->peer = *from;
-	s->peerlen = flen;
 	if (s->pending)
 		s->drops[RD_DROP_OVERRUN]++;
 	s->pending = 1;
-	s->p_seq = f->sequence;
-	s->p_capture_ns = s->fasm.capture_ns;
-	s->p_rx_ns = s->fasm_rx_ns;
-	memcpy(s->p_pos, s->fasm.pos, sizeof(float[3]) * (size_t)s->ann_njoints);
+	s->p_seq = seq;
+	s->p_capture_ns = capture_ns;
+	s->p_rx_ns = rx_ns;
+	memcpy(s->p_pos, pos, sizeof(float[3]) * (size_t)s->ann_njoints);
 }
 
 /* ---------------------------------------------------------- distances */
 
 /* Whether a part (a local source: a batch) of distance frame seq is taken:
  * RD_DROP_COUNT_ if so, else why not. parts 0: a local source. */
-static rd_drop dist_check(const rd_stream *s, uint64_t seq, uint32_t part, uint32_t parts)
+rd_drop rd_stream_dist_check(const rd_stream *s, uint64_t seq, uint32_t part, uint32_t parts)
 {
 	if (s->input == RD_INPUT_POSITIONS)
 		return RD_DROP_INPUT;
@@ -863,8 +476,8 @@ static void dist_complete(rd_stream *s, int64_t rx_ns, int partial)
  * joints): the retargeter holds the values from now on; frames go to the
  * mailbox as they complete. 0, or RT_ERR_INVALID when the retargeter
  * refused the batch (counted, logged; nothing of it is taken in). */
-static int dist_take(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t capture_ns, int64_t rx_ns,
-		     int n, uint32_t part, uint32_t parts, int end, rt_err *err)
+int rd_stream_dist_take(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t capture_ns, int64_t rx_ns,
+			int n, uint32_t part, uint32_t parts, int end, rt_err *err)
 {
 	/* kernel receive stamps may step back a little between batches:
 	 * the retargeter's clock must not */
@@ -899,79 +512,8 @@ static int dist_take(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t capture_n
 	return 0;
 }
 
-void rd_stream_on_distances(rd_daemon *d, const rtw_packet *p, const struct sockaddr_storage *from,
-			    socklen_t flen, int64_t rx_ns, size_t dlen)
-{
-	const Retargetd__V1__DistanceFrame *f = p->distances;
-	rd_stream *s = frame_stream(d, "distances", f->stream, f->session, f->skeleton_hash, from,
-				    flen, rx_ns, dlen);
-	if (!s)
-		return;
-	s->last_rx_ns = rx_ns;
-	if (!s->rigged) {
-		drop(d, s, RD_DROP_NO_RIG);
-		return;
-	}
-	rd_drop why = dist_check(s, f->sequence, f->part, f->parts);
-	if (why != RD_DROP_COUNT_) {
-		if (why >= RD_DROP_STALE_SESSION)
-			drop(d, s, why);
-		else
-			s->drops[why]++;
-		return;
-	}
-	/* announced joints -> wearer joints (rtw_decode checked the ranges
-	 * that need no announcement) */
-	const int n = (int)f->n_node_a;
-	for (int i = 0; i < n; i++) {
-		uint32_t a = f->node_a[i], b = f->node_b[i];
-		int ja = a < (uint32_t)s->ann_njoints ? s->ann_joint[a] : -1, jb;
-		if (b >= RTW_ANCHOR_NODE)
-			jb = RT_ANCHOR_NODE((int)(b - RTW_ANCHOR_NODE));
-		else if (b < (uint32_t)s->ann_njoints && s->ann_joint[b] >= 0)
-			jb = s->ann_joint[b];
-		else
-			ja = -1;
-		if (ja < 0) {
-			uint32_t bad = a < (uint32_t)s->ann_njoints && s->ann_joint[a] >= 0 ? b : a;
-			s->drops[RD_DROP_DIST_NODE]++;
-			rd_log_rl(
-			    &d->rl_stream, RD_LOG_WARNING,
-				"stream %s: distances of frame %llu dropped: pair %d: node %u is %s",
-			    s->name, (unsigned long long)f->sequence, i, bad,
-			    bad < (uint32_t)s->ann_njoints ? "an End Site joint"
-							   : "not an announced joint");
-			return;
-		}
-		s->d_buf[i].a = ja;
-		s->d_buf[i].b = jb;
-		s->d_buf[i].d = length_in(s, f->distance[i]);
-		s->d_buf[i].conf = f->confidence[i];
-	}
-	rt_err err;
-	if (dist_take(d, s, f->sequence, f->capture_ns, rx_ns, n, f->part, f->parts, 0, &err))
-		return;
-	s->peer = *from;
-	s->peerlen = flen;
-}
 
 /* ------------------------------------------------------- local streams */
-
-/* The skeleton of a local source: the wearer as given (End Sites as its
- * joints' has_end), Y up; its channel layout if it has one. */
-static void skeleton_local(rd_stream *s, const rt_skeleton *w)
-{
-	s->src = *w;
-	if (s->up_z)
-		rd_skel_to_yup(&s->src);
-	if (s->src.nchannels <= 0)
-		rd_skel_layout(&s->src);
-	s->ann_njoints = w->njoints;
-	for (int j = 0; j < w->njoints; j++) {
-		s->ann_joint[j] = j;
-		s->ann_end[j] = -1;
-	}
-}
 
 /* What a UDP sender would announce for the skeleton (joints, then an
  * "<name>_end" joint per End Site: PROTOCOL.md "End Sites"), hashed: the
@@ -1053,9 +595,8 @@ rd_stream *rd_stream_local(rd_daemon *d, const char *name, uint64_t session,
 	int64_t now = rt_now_ns();
 	rd_stream *s = rd_stream_find(d, name);
 	if (!s) {
-		s = stream_create(d, name, now);
+		s = rd_stream_create(d, name, now);
 		if (!s) {
-			d->bad[RD_BAD_STREAMS_FULL]++;
 			rt_err_set(err, RT_ERR_LIMIT, "stream %s refused: max_streams (%d) reached",
 				   name, d->max_streams);
 			return NULL;
@@ -1069,15 +610,14 @@ rd_stream *rd_stream_local(rd_daemon *d, const char *name, uint64_t session,
 	if (!s->local || !s->attached) {
 		/* a UDP stream's last announcement must not count as a repeat
 		 * when a sender takes the name back */
-		rtw_asm_reset(&s->ann);
-		memset(&s->peer, 0, sizeof s->peer);
-		s->peerlen = 0;
+		s->source_epoch++;
+		s->origin = NULL;
 	}
 	s->local = 1;
 	s->attached = 1;
 	s->last_rx_ns = now;
 	s->announces++;
-	stream_ann an = {
+	rd_stream_ann an = {
 		.session = session,
 		.hash = local_hash(wearer),
 		.units = units,
@@ -1087,9 +627,13 @@ rd_stream *rd_stream_local(rd_daemon *d, const char *name, uint64_t session,
 	};
 	for (int k = 0; k < nanchors; k++)
 		memcpy(an.anchors[k], anchors[k], sizeof an.anchors[k]);
-	if (announce(s, &an)) {
-		skeleton_local(s, wearer);
-		rig_stream(d, s);
+	if (rd_stream_announce(d, s, &an)) {
+		static int ident[RTW_MAX_JOINTS], none[RTW_MAX_JOINTS];
+		for (int j = 0; j < wearer->njoints; j++) {
+			ident[j] = j;
+			none[j] = -1;
+		}
+		rd_stream_set_skeleton(d, s, wearer, wearer->njoints, ident, none);
 	}
 	return s;
 }
@@ -1112,7 +656,7 @@ int rd_stream_local_distances(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t 
 		return rt_err_set(err, RT_ERR_LIMIT, "stream %s: %d measurements (0..%d a batch)",
 				  s->name, n, RTW_MAX_DIST_PAIRS);
 	}
-	rd_drop why = dist_check(s, seq, 0, 0);
+	rd_drop why = rd_stream_dist_check(s, seq, 0, 0);
 	if (why != RD_DROP_COUNT_) {
 		s->drops[why]++;
 		return rt_err_set(err, RT_ERR_INVALID, "stream %s: frame %llu dropped: %s", s->name,
@@ -1120,9 +664,9 @@ int rd_stream_local_distances(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t 
 	}
 	for (int i = 0; i < n; i++) {
 		s->d_buf[i] = m[i];
-		s->d_buf[i].d = length_in(s, m[i].d);
+		s->d_buf[i].d = rd_stream_length_in(s, m[i].d);
 	}
-	return dist_take(d, s, seq, capture_ns, rx_ns, n, 0, 0, end_of_frame, err);
+	return rd_stream_dist_take(d, s, seq, capture_ns, rx_ns, n, 0, 0, end_of_frame, err);
 }
 
 void rd_stream_local_gone(rd_daemon *d, rd_stream *s)
@@ -1195,7 +739,7 @@ static void solve(rd_daemon *d, rd_stream *s)
 				      (const double(*)[3])s->in_end, NULL, s->tgt_frame, &st);
 	}
 	if (rc) {
-		drop(d, s, RD_DROP_SOLVE);
+		rd_stream_drop(d, s, RD_DROP_SOLVE);
 		return;
 	}
 	s->last = st;
@@ -1228,7 +772,7 @@ static void solve(rd_daemon *d, rd_stream *s)
 			s->out_pos[3 * j + i] = (float)gp[j][i];
 	}
 
-	rd_subs_publish(d, s, s->p_seq, s->p_capture_ns, s->p_rx_ns);
+	s->poses_sent += (uint64_t)rd_outputs_publish(d, s, s->p_seq, s->p_capture_ns, s->p_rx_ns);
 	int64_t pub = rt_now_ns();
 	double lat_us = (double)(pub - s->p_rx_ns) * 1e-3;
 	rd_hist_add(&s->solve_hist, st.frame_us);
@@ -1252,7 +796,6 @@ void rd_streams_solve_pending(rd_daemon *d)
 			break;
 		solve(d, best);
 	}
-	rd_net_flush(d);
 }
 
 /* -------------------------------------------------------- housekeeping */
@@ -1273,9 +816,6 @@ void rd_streams_tick(rd_daemon *d, int64_t now)
 		d->streams_retired++;
 		stream_free(s);
 	}
-	for (int i = 0; i < RD_ANNOUNCE_POOL; i++)
-		if (d->pool[i].used && now - d->pool[i].last_ns > 2000000000LL)
-			d->pool[i].used = 0;
 }
 
 void rd_streams_reprofile(rd_daemon *d)

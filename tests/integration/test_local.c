@@ -23,6 +23,8 @@
 #include <unistd.h>
 
 #include "rd_daemon.h"
+#include "rd_in_udp.h"
+#include "rd_udp.h"
 #include "rd_settings.h"
 #include "rdt.h"
 #include "rt_math.h"
@@ -37,7 +39,7 @@ static rdt_sub U;
 static void drive(int rounds)
 {
 	for (int i = 0; i < rounds; i++) {
-		rd_net_on_udp(&D, D.udp_fd, 0);
+		rd_in_udp_drain(&D);
 		rd_streams_solve_pending(&D);
 		rdt_sub_pump(&U, 1);
 	}
@@ -213,14 +215,14 @@ int main(int argc, char **argv)
 		  "a new session resets the stream, the rig stays");
 	RDT_CHECK(rd_stream_local_distances(&D, s, 0, 0, rt_now_ns(), bad, 2, 1, &err) == 0,
 		  "sequence 0 of the new session: %s", err.msg);
-	long long bad_ann = (long long)D.bad[RD_BAD_ANNOUNCE];
+	long long bad_ann = (long long)rd_in_udp_socket(&D)->bad[RD_BAD_ANNOUNCE];
 	char keep[RTW_MAX_NAME + 1];
 	memcpy(keep, snd.stream, sizeof keep);
 	snprintf(snd.stream, sizeof snd.stream, "dev");
 	rdt_sender_announce(&snd);
 	drive(5);
 	memcpy(snd.stream, keep, sizeof keep);
-	RDT_CHECK((long long)D.bad[RD_BAD_ANNOUNCE] > bad_ann && s->local && s->session == 78,
+	RDT_CHECK((long long)rd_in_udp_socket(&D)->bad[RD_BAD_ANNOUNCE] > bad_ann && s->local && s->session == 78,
 		  "a UDP Announce cannot take an attached local stream's name");
 	rt_skeleton *bogus = malloc(sizeof *bogus);
 	*bogus = w;

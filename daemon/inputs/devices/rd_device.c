@@ -9,7 +9,7 @@
 #include <sys/random.h>
 #include <unistd.h>
 
-#include "rd_daemon.h"
+#include "rd_stream.h"
 #include "rt_bvh.h"
 #include "rt_solver.h" /* rt_now_ns */
 

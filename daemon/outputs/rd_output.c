@@ -1,0 +1,39 @@
+/* retargetd: the table of publishers (rd_output.h), opened in this order,
+ * and what the streams call to reach every one of them. A new publisher:
+ * its file (its rd_output_ops) and a line in the table. */
+#include "rd_output.h"
+
+#include <stddef.h>
+
+#include "rd_host.h"
+
+extern const rd_output_ops rd_output_udp; /* rd_out_udp.c: the UDP protocol's subscribers */
+
+const rd_output_ops *const rd_outputs[] = {
+	&rd_output_udp,
+	NULL,
+};
+
+void rd_outputs_stream_changed(rd_daemon *d, struct rd_stream *s)
+{
+	for (int i = 0; i < d->noutputs; i++)
+		d->out[i].ops->stream_changed(d->out[i].self, s);
+}
+
+int rd_outputs_publish(rd_daemon *d, struct rd_stream *s, uint64_t seq, int64_t capture_ns,
+		       int64_t rx_ns)
+{
+	int n = 0;
+	for (int i = 0; i < d->noutputs; i++)
+		n += d->out[i].ops->publish(d->out[i].self, s, seq, capture_ns, rx_ns);
+	return n;
+}
+
+int rd_outputs_receivers(rd_daemon *d, const struct rd_stream *s)
+{
+	int n = 0;
+	for (int i = 0; i < d->noutputs; i++)
+		if (d->out[i].ops->receivers)
+			n += d->out[i].ops->receivers(d->out[i].self, s);
+	return n;
+}

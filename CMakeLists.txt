@@ -66,7 +66,7 @@ install(CODE "
   file(INSTALL DESTINATION \"\${_rd_root}/etc/retargetd\" TYPE FILE
        FILES \"${RD_SRC}/retargetd.conf.example\" RENAME retargetd.conf)
 ")
-install(FILES systemd/retargetd.conf.example proto/PROTOCOL.md proto/HID.md README.md
+install(FILES systemd/retargetd.conf.example proto/PROTOCOL.md proto/HID.md README.md ARCHITECTURE.md
   DESTINATION ${CMAKE_INSTALL_DOCDIR})
 # man pages, compressed as Debian ships them (gzip -9n: reproducible)
 set(RD_MANPAGES retarget.1 retarget-send.1 retarget-sub.1 retargetctl.1 retargetd.conf.5 retargetd.8)

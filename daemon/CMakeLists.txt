@@ -10,17 +10,23 @@ pkg_check_modules(LIBUSB REQUIRED IMPORTED_TARGET libusb-1.0)
 pkg_check_modules(LIBUDEV REQUIRED IMPORTED_TARGET libudev)
 find_package(Threads REQUIRED)
 
+# Every input adapter (inputs/rd_in_*.c, inputs/devices/rd_in_*.c) and
+# publisher (outputs/rd_out_*.c) is picked up by name: adding one is its
+# file and its line in inputs/rd_input.c or outputs/rd_output.c.
+file(GLOB RD_ADAPTERS CONFIGURE_DEPENDS
+  ${CMAKE_CURRENT_SOURCE_DIR}/inputs/rd_in_*.c
+  ${CMAKE_CURRENT_SOURCE_DIR}/inputs/*/rd_in_*.c
+  ${CMAKE_CURRENT_SOURCE_DIR}/outputs/rd_out_*.c)
 add_library(retargetd-modules STATIC
   rd_daemon.c rd_host.c
   base/rd_loop.c base/rd_log.c base/rd_hist.c base/rd_ring.c
   config/rd_config.c config/rd_devcfg.c config/rd_profile.c config/rd_parse.c
   config/rd_ini.c config/rd_settings.c
   udp/rd_udp.c udp/rd_cookie.c
-  inputs/rd_input.c inputs/rd_in_udp.c
-  inputs/devices/rd_in_devices.c
+  inputs/rd_input.c ${RD_ADAPTERS}
   inputs/devices/rd_device.c inputs/devices/rd_hid.c inputs/devices/rd_usb.c
   streams/rd_stream.c
-  outputs/rd_output.c outputs/rd_out_udp.c
+  outputs/rd_output.c
   control/rd_control.c)
 target_include_directories(retargetd-modules PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}
   base config udp inputs inputs/devices streams outputs control)

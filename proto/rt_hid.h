@@ -1,7 +1,7 @@
 /* rt_hid: the HID sensor report format of proto/HID.md — the report
  * descriptor and a pack and a parse function for every report.
  *
- * Used by the daemon (daemon/rd_device.c) and by the device emulators of the
+ * Used by the daemon (daemon/inputs/devices/rd_device.c) and by the device emulators of the
  * kernel-device tests (tests/vm/): it depends on nothing but libc, so an
  * emulator links it without the daemon.
  *

@@ -1,4 +1,4 @@
-/* retargetd: the configuration of sensor devices (rd_device.c).
+/* retargetd: the configuration of sensor devices (inputs/devices/).
  *
  *   [devices]         enabled = yes|no   device support (read at start)
  *                     rescan_ms = N      rescan period when there are no

@@ -1,29 +1,28 @@
-/* retargetd: streams.
+/* retargetd: streams (rd_stream.h).
  *
- * A stream exists once a complete, self-consistent announcement arrived
- * (rtw_asm checks the skeleton hash). Its rig pairs the announced skeleton
- * with its profile's target; a stream whose pairing fails stays known, in
- * an error state, so its frames are dropped and counted as "no_rig"
- * rather than answered with AnnounceRequests forever.
+ * A stream exists once an input adapter created it with a complete
+ * announcement (rd_stream_create, rd_stream_announce). Its rig pairs the
+ * announced skeleton with its profile's target; a stream whose pairing
+ * fails stays known, in an error state, so its frames are dropped and
+ * counted as "no_rig" rather than answered with AnnounceRequests forever.
  *
  * Frames. A frame must follow the stream's announcement (skeleton hash,
  * joint count) and session, and be newer than the newest one accepted:
- * anything else is dropped by reason. A complete frame goes into the
- * stream's one-slot mailbox; rd_streams_solve_pending solves what is
- * there after each receive batch, with whatever is left of the budget
- * (which started at the kernel's receive time) as the solver's deadline.
+ * anything else is dropped by reason (the inputs check with
+ * rd_stream_source_check, and count with rd_stream_drop). A complete frame
+ * goes into the stream's one-slot mailbox; rd_streams_solve_pending solves
+ * what is there after each loop wakeup, with whatever is left of the
+ * budget (which started at the kernel's receive time) as the solver's
+ * deadline, and hands the pose to every publisher (rd_outputs_publish).
  *
  * Sessions. A sender that restarts picks a new session id and announces.
  * The complete announcement resets the stream cleanly (sequence tracking,
- * reassembly, warm start; the rig stays if the skeleton did not change).
- * Frames of a session or skeleton not announced (the announcement lost, a
- * daemon restarted) are dropped and answered with an AnnounceRequest
- * (PROTOCOL.md section 2). Replaced session ids are remembered, so a stray
- * datagram of the old session (reordered, duplicated) is dropped as
- * "stale_session" without asking anything, and cannot flip the stream
- * back.
+ * what inputs were reassembling: frames_epoch, warm start; the rig stays
+ * if the skeleton did not change). Replaced session ids are remembered,
+ * so a stray frame of the old session (reordered, duplicated) is dropped
+ * as "stale_session" and cannot flip the stream back.
  *
- * Distances (PROTOCOL.md "Distance streams"). A DistanceFrame carries
+ * Distances (PROTOCOL.md "Distance streams"). A distance frame carries
  * measured distances between announced joints, and from joints to the
  * announcement's room anchors, instead of positions. Its parts are
  * independent: each is taken into the retargeter when it arrives
@@ -36,15 +35,15 @@
  * dropped ("input").
  *
  * Local streams (rd_stream_local) are fed from inside the daemon by a
- * sensor device instead of a UDP sender and go through the same
- * announcement, distance and solving code.
+ * sensor device and go through the same announcement, distance and
+ * solving code.
  */
+#include "rd_stream.h"
+
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-
-#include "rd_stream.h"
 
 #include "rd_output.h"
 #include "rt_math.h"

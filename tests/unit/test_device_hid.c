@@ -1,4 +1,4 @@
-/* The hidraw backend (daemon/rd_hid.c) end to end on this host, which has
+/* The hidraw backend (daemon/inputs/devices/rd_hid.c) end to end on this host, which has
  * no hidraw device: hidapi's functions are emulated here (the executable's
  * definitions take the place of libhidapi-hidraw's), so the backend runs
  * for real — enumeration, open, its reader thread, identification, the

@@ -2,8 +2,9 @@
 
 #include <string.h>
 
-int rd_host_shared(rd_daemon *d, const char *name, int (*make)(rd_daemon *d, void **out, rt_err *err),
-		   void (*release)(void *p), void **out, rt_err *err)
+int rd_host_shared(rd_daemon *d, const char *name,
+                   int (*make)(rd_daemon *d, void **out, rt_err *err), void (*release)(void *p),
+                   void **out, rt_err *err)
 {
 	int free_slot = -1;
 	for (int i = 0; i < RD_MAX_SHARED; i++) {

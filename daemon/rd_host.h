@@ -36,10 +36,10 @@
 #include "rd_loop.h"
 #include "rd_profile.h"
 
-#define RD_TICK_MS 100	 /* housekeeping period */
-#define RD_CTL_MAX 8	 /* concurrent control connections */
-#define RD_MAX_ADAPTERS 8 /* input adapters, and publishers, at most */
-#define RD_MAX_SHARED 4	 /* rd_host_shared slots */
+#define RD_TICK_MS      100 /* housekeeping period */
+#define RD_CTL_MAX      8   /* concurrent control connections */
+#define RD_MAX_ADAPTERS 8   /* input adapters, and publishers, at most */
+#define RD_MAX_SHARED   4   /* rd_host_shared slots */
 
 /* The two parts of an adapter's report (rd_input_ops.report). */
 enum { RD_REPORT_HEAD = 0, RD_REPORT_TAIL = 1 };
@@ -77,8 +77,8 @@ typedef struct rd_daemon {
 	int stopping;
 
 	/* systemd (libsystemd; all of it is a no-op without NOTIFY_SOCKET) */
-	int notify;	  /* NOTIFY_SOCKET was set at start */
-	int wd_fd;	  /* watchdog timerfd, -1: no watchdog */
+	int notify;       /* NOTIFY_SOCKET was set at start */
+	int wd_fd;        /* watchdog timerfd, -1: no watchdog */
 	uint64_t wd_usec; /* WatchdogSec as sd_watchdog_enabled gave it */
 	uint64_t wd_pings;
 	int64_t status_ns; /* last STATUS= */
@@ -110,8 +110,9 @@ typedef struct rd_daemon {
  * 0 and *out, or a negative rt_status with err), then the same pointer for
  * every later caller; released (release(p)) when the daemon stops, after
  * every adapter is closed. 0 and *out, or make's error. */
-int rd_host_shared(rd_daemon *d, const char *name, int (*make)(rd_daemon *d, void **out, rt_err *err),
-		   void (*release)(void *p), void **out, rt_err *err);
+int rd_host_shared(rd_daemon *d, const char *name,
+                   int (*make)(rd_daemon *d, void **out, rt_err *err), void (*release)(void *p),
+                   void **out, rt_err *err);
 /* Release every shared state (rd_daemon_free). */
 void rd_host_release(rd_daemon *d);
 

@@ -5,23 +5,23 @@
 
 #include "rd_devcfg.h"
 
-#define RD_PATH_LEN 1024
-#define RD_NAME_LEN 64	     /* profile and stream names (RTW_MAX_NAME + 1) */
+#define RD_PATH_LEN     1024
+#define RD_NAME_LEN     64 /* profile and stream names (RTW_MAX_NAME + 1) */
 #define RD_MAX_PROFILES 32
-#define RD_MAX_RULES 256     /* [stream NAME] sections */
-#define RD_MAX_SCALES 32     /* per profile */
-#define RD_SCALE_LEN 160
+#define RD_MAX_RULES    256 /* [stream NAME] sections */
+#define RD_MAX_SCALES   32  /* per profile */
+#define RD_SCALE_LEN    160
 #define RD_MAX_SETTINGS 32 /* rows of rd_settings.c */
 
-#define RD_DEFAULT_CONFIG "/etc/retargetd/retargetd.conf"
-#define RD_DEFAULT_LISTEN "127.0.0.1:7650"
+#define RD_DEFAULT_CONFIG  "/etc/retargetd/retargetd.conf"
+#define RD_DEFAULT_LISTEN  "127.0.0.1:7650"
 #define RD_DEFAULT_CONTROL "/run/retargetd/control"
 #define RD_DEFAULT_PROFILE "default"
 
 typedef struct rd_profile_def {
 	char name[RD_NAME_LEN];
 	char target[RD_PATH_LEN]; /* "" : the sender's own skeleton */
-	char map[RD_PATH_LEN];	  /* "" : joints matched by name */
+	char map[RD_PATH_LEN];    /* "" : joints matched by name */
 	int nscales;
 	char scales[RD_MAX_SCALES][RD_SCALE_LEN]; /* "NAME=F" */
 } rd_profile_def;
@@ -39,16 +39,16 @@ typedef struct rd_config {
 	int subscriber_timeout_ms;
 	int stream_timeout_ms;
 	double budget_ms;
-	double hold_ms; /* distance streams: a pair missing keeps its value this long */
-	int solver_paper; /* 1: the paper's exact solver (rt_retarget_opts_paper) */
-	int log_level; /* rd_level */
-	int source_rate;  /* datagrams per second a source may send... */
-	int source_burst; /* ...and in a burst, before it is dropped */
-	int busy_poll_us; /* spin this long after an event before sleeping */
+	double hold_ms;         /* distance streams: a pair missing keeps its value this long */
+	int solver_paper;       /* 1: the paper's exact solver (rt_retarget_opts_paper) */
+	int log_level;          /* rd_level */
+	int source_rate;        /* datagrams per second a source may send... */
+	int source_burst;       /* ...and in a burst, before it is dropped */
+	int busy_poll_us;       /* spin this long after an event before sleeping */
 	char cpu_affinity[256]; /* CPU list "0,2-3"; "": not pinned */
-	int sched_fifo;		/* SCHED_FIFO priority 1..99; 0: SCHED_OTHER */
-	int mlockall;		/* 1: mlockall(MCL_CURRENT | MCL_FUTURE) */
-	int nprofiles;	  /* profiles[0] is always "default" */
+	int sched_fifo;         /* SCHED_FIFO priority 1..99; 0: SCHED_OTHER */
+	int mlockall;           /* 1: mlockall(MCL_CURRENT | MCL_FUTURE) */
+	int nprofiles;          /* profiles[0] is always "default" */
 	rd_profile_def profiles[RD_MAX_PROFILES];
 	int nrules;
 	rd_stream_rule rules[RD_MAX_RULES];

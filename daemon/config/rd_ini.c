@@ -60,7 +60,7 @@ static int flush(reader *r)
 	msg[0] = 0;
 	if (r->fn(r->user, r->section, r->p.key, r->p.value, r->p.ncont, msg, sizeof msg))
 		return rt_err_set(r->err, RT_ERR_PARSE, "%s:%d: %s", r->path, r->p.line,
-				  msg[0] ? msg : "refused");
+		                  msg[0] ? msg : "refused");
 	return 0;
 }
 
@@ -153,7 +153,8 @@ int rd_ini_parse(FILE *f, const char *path, rd_ini_fn fn, void *user, rt_err *er
 			rc = take_line(r, s, line);
 	}
 	if (!rc && ferror(f))
-		rc = rt_err_set(err, RT_ERR_IO, "%s:%d: read error: %s", path, line, strerror(errno));
+		rc = rt_err_set(err, RT_ERR_IO, "%s:%d: read error: %s", path, line,
+		                strerror(errno));
 	if (!rc)
 		rc = flush(r);
 	free(buf);

@@ -42,7 +42,7 @@
  * with a message in msg (cap bytes, without the file and line: the reader
  * adds "PATH:LINE: "). */
 typedef int (*rd_ini_fn)(void *user, const char *section, const char *key, const char *value,
-			 int ncont, char *msg, size_t cap);
+                         int ncont, char *msg, size_t cap);
 
 /* Read f (named path in messages) to its end or to the first error.
  * 0, or RT_ERR_PARSE with "PATH:LINE: reason" in err (LINE: the key's line

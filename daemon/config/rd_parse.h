@@ -21,7 +21,6 @@ int rd_parse_cpus(const char *s, void *cpu_set);
 
 /* Parse "HOST:PORT" / "[V6]:PORT" / ":PORT" / "PORT" into host and port
  * strings for getaddrinfo (host "" means the default 127.0.0.1). */
-int rd_split_hostport(const char *s, char *host, size_t hcap, char *port, size_t pcap,
-		      rt_err *err);
+int rd_split_hostport(const char *s, char *host, size_t hcap, char *port, size_t pcap, rt_err *err);
 
 #endif

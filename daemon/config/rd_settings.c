@@ -11,104 +11,104 @@
 _Static_assert(RD_S_COUNT_ <= RD_MAX_SETTINGS, "rd_cli.set has a slot per setting");
 
 #define F(field) offsetof(rd_config, field), sizeof(((rd_config *)0)->field)
-#define GRP_PROFILE                                                                              \
-	"Default profile (as the retarget tool; together they replace the config's\n"            \
+#define GRP_PROFILE                                                                                \
+	"Default profile (as the retarget tool; together they replace the config's\n"              \
 	"[profile default]):"
-#define GRP_RT                                                                                   \
-	"Real-time (all off by default, also [daemon] cpu_affinity, sched_fifo and\n"           \
+#define GRP_RT                                                                                     \
+	"Real-time (all off by default, also [daemon] cpu_affinity, sched_fifo and\n"              \
 	"mlockall; what cannot be had is logged, and the daemon runs on without it):"
 
 /* In the order of --help and the man pages. */
 const rd_setting rd_settings[RD_S_COUNT_] = {
-	[RD_S_CONFIG] = {NULL, "config", 'c', "FILE", RD_T_CLI, 0, 0, RD_DEFAULT_CONFIG, 0, 0, "",
-			 "INI configuration (a missing default file means the embedded defaults)",
-			 "INI configuration, see\n.BR retargetd.conf (5);\na missing default file means the "
-			 "embedded defaults."},
-	[RD_S_LISTEN] = {"listen", "listen", 'l', "HOST:PORT", RD_T_STRING, 0, 0, RD_DEFAULT_LISTEN,
-			 F(listen), "", "UDP address for senders and subscribers ([V6ADDR]:PORT for IPv6)",
-			 "UDP address for senders and subscribers ([V6ADDR]:PORT for IPv6). Not used\n"
-			 "when systemd hands the daemon a socket (retargetd.socket)."},
-	[RD_S_CONTROL] = {"control", "control", 0, "PATH", RD_T_STRING, 1, 0, RD_DEFAULT_CONTROL,
-			  F(control), "", "control socket for retargetctl", NULL},
-	[RD_S_TARGET] = {NULL, "target", 't', "TGT.bvh", RD_T_CLI, 0, 0, NULL, 0, 0, GRP_PROFILE,
-			 "retarget onto TGT.bvh's HIERARCHY, joints by name", NULL},
-	[RD_S_MAP] = {NULL, "map", 'm', "MAP", RD_T_CLI, 0, 0, NULL, 0, 0, GRP_PROFILE,
-		      "joint-name map, one 'SOURCE TARGET' per line", NULL},
-	[RD_S_SCALE] = {NULL, "scale", 's', "NAME=F", RD_T_CLI, 0, 0, NULL, 0, 0, GRP_PROFILE,
-			"multiply the bones leaving joint NAME (a glob) by F; repeatable, applied in "
-			"order",
-			"multiply the bones leaving joint NAME (a glob) by F; repeatable, applied in\n"
-			"order. Together \\-\\-target, \\-\\-map and \\-\\-scale replace the "
-			"configuration's\n[profile default]."},
-	[RD_S_BUDGET_MS] = {"budget_ms", "budget-ms", 0, "X", RD_T_DOUBLE, 0.05, 1000, "5",
-			    F(budget_ms), "Limits:", "receive-to-publish budget per frame, in ms", NULL},
-	[RD_S_HOLD_MS] = {"hold_ms", "hold-ms", 0, "X", RD_T_DOUBLE, 0, 10000, "100", F(hold_ms),
-			  "Limits:",
-			  "distance streams: a measured pair missing from a frame keeps its last value "
-			  "this long (ms)",
-			  "distance streams (sensor suits): a measured pair missing from a frame keeps\n"
-			  "its last value this long (ms), then drops out until measured again (the\n"
-			  "protocol's \"Distance streams\"). A reload applies it to every stream."},
-	[RD_S_MAX_SUBSCRIBERS] = {"max_subscribers", "max-subscribers", 0, "N", RD_T_INT, 0, 4096,
-				  "64", F(max_subscribers), "Limits:", "subscriptions kept at most",
-				  NULL},
-	[RD_S_MAX_STREAMS] = {"max_streams", NULL, 0, "N", RD_T_INT, 1, 1024, "64", F(max_streams),
-			      "", "streams kept at most (at the next start only)", NULL},
-	[RD_S_SUBSCRIBER_TIMEOUT_MS] = {"subscriber_timeout_ms", NULL, 0, "MS", RD_T_INT, 100,
-					3600000, "3000", F(subscriber_timeout_ms), "",
-					"a subscription expires this long after its last heartbeat",
-					NULL},
-	[RD_S_STREAM_TIMEOUT_MS] = {"stream_timeout_ms", NULL, 0, "MS", RD_T_INT, 100, 86400000,
-				    "10000", F(stream_timeout_ms), "",
-				    "a silent stream is retired after this long", NULL},
-	[RD_S_SOURCE_RATE] = {"source_rate", NULL, 0, "N", RD_T_INT, 1, 100000000, "20000",
-			      F(source_rate), "",
-			      "per-source token bucket: datagrams per second a source may send",
-			      NULL},
-	[RD_S_SOURCE_BURST] = {"source_burst", NULL, 0, "N", RD_T_INT, 1, 100000000, "4000",
-			       F(source_burst), "", "per-source token bucket: its depth (a burst)",
-			       NULL},
-	[RD_S_SOLVER] = {"solver", "solver", 0, "fast|paper", RD_T_SOLVER, 0, 0, "fast",
-			 F(solver_paper), "Solver:",
-			 "fast: L-BFGS preconditioned by the pairs' Gauss-Newton matrix, temporal "
-			 "term, contact weights (README \"Speed\"); paper: the paper's exact method, "
-			 "plain spectral gradient with the Zhang-Hager line search, eq. 6 weights only",
-			 "the solver every stream uses. fast: limited-memory BFGS preconditioned by\n"
-			 "the weighted pairs' Gauss-Newton matrix, with the temporal term and the\n"
-			 "contact weights (the README's \"Speed\" section). paper: the paper's exact\n"
-			 "method, the plain spectral gradient with the Zhang-Hager line search on the\n"
-			 "eq. 6 weights. A reload that changes it gives every stream a cold start."},
-	[RD_S_PAPER] = {NULL, "paper", 0, NULL, RD_T_CLI, 0, 0, NULL, 0, 0, "Solver:",
-			"the same as --solver paper", "the same as \\-\\-solver paper."},
-	[RD_S_LOG_LEVEL] = {"log_level", "log-level", 0, "L", RD_T_LEVEL, 0, 0, "info",
-			    F(log_level), "Solver:", "error, warning, notice, info or debug", NULL},
-	[RD_S_BUSY_POLL_US] = {"busy_poll_us", "busy-poll-us", 0, "N", RD_T_INT, 0, 1000000, "0",
-			       F(busy_poll_us), "Solver:",
-			       "after each event, poll for N microseconds before sleeping: a CPU "
-			       "for lower latency",
-			       NULL},
-	[RD_S_CPU_AFFINITY] = {"cpu_affinity", "cpu-affinity", 0, "LIST", RD_T_CPUS, 0, 0, "",
-			       F(cpu_affinity), GRP_RT,
-			       "pin the daemon to these CPUs (e.g. 2 or 0,2-3; empty: any)",
-			       "pin the daemon to these CPUs (\"2\", \"0,2\\-3\"; empty: any; at the "
-			       "next start only)."},
-	[RD_S_SCHED_FIFO] = {"sched_fifo", "sched-fifo", 0, "PRIO", RD_T_INT, 0, 99, "0",
-			     F(sched_fifo), GRP_RT,
-			     "run SCHED_FIFO at priority PRIO (1..99; 0: the normal scheduler); "
-			     "needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least PRIO",
-			     "run SCHED_FIFO at priority PRIO (1..99; 0 keeps the normal scheduler);\n"
-			     "needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least PRIO (at the next start\n"
-			     "only)."},
-	[RD_S_MLOCKALL] = {"mlockall", "mlockall", 0, NULL, RD_T_BOOL, 0, 0, "no", F(mlockall),
-			   GRP_RT,
-			   "lock all memory (mlockall); needs CAP_IPC_LOCK or a large enough "
-			   "RLIMIT_MEMLOCK",
-			   "lock all memory (mlockall); needs CAP_IPC_LOCK or a large enough\n"
-			   "RLIMIT_MEMLOCK (at the next start only)."},
-	[RD_S_HELP] = {NULL, "help", 'h', NULL, RD_T_CLI, 0, 0, NULL, 0, 0, "",
-		       "print the options and exit", NULL},
-	[RD_S_VERSION] = {NULL, "version", 'V', NULL, RD_T_CLI, 0, 0, NULL, 0, 0, "",
-			  "print the version and exit", NULL},
+    [RD_S_CONFIG] =
+        {NULL, "config", 'c', "FILE", RD_T_CLI, 0, 0, RD_DEFAULT_CONFIG, 0, 0, "",
+         "INI configuration (a missing default file means the embedded defaults)",
+         "INI configuration, see\n.BR retargetd.conf (5);\na missing default file means the "
+         "embedded defaults."},
+    [RD_S_LISTEN] = {"listen", "listen", 'l', "HOST:PORT", RD_T_STRING, 0, 0, RD_DEFAULT_LISTEN,
+                     F(listen), "",
+                     "UDP address for senders and subscribers ([V6ADDR]:PORT for IPv6)",
+                     "UDP address for senders and subscribers ([V6ADDR]:PORT for IPv6). Not used\n"
+                     "when systemd hands the daemon a socket (retargetd.socket)."},
+    [RD_S_CONTROL] = {"control", "control", 0, "PATH", RD_T_STRING, 1, 0, RD_DEFAULT_CONTROL,
+                      F(control), "", "control socket for retargetctl", NULL},
+    [RD_S_TARGET] = {NULL, "target", 't', "TGT.bvh", RD_T_CLI, 0, 0, NULL, 0, 0, GRP_PROFILE,
+                     "retarget onto TGT.bvh's HIERARCHY, joints by name", NULL},
+    [RD_S_MAP] = {NULL, "map", 'm', "MAP", RD_T_CLI, 0, 0, NULL, 0, 0, GRP_PROFILE,
+                  "joint-name map, one 'SOURCE TARGET' per line", NULL},
+    [RD_S_SCALE] = {NULL, "scale", 's', "NAME=F", RD_T_CLI, 0, 0, NULL, 0, 0, GRP_PROFILE,
+                    "multiply the bones leaving joint NAME (a glob) by F; repeatable, applied in "
+                    "order",
+                    "multiply the bones leaving joint NAME (a glob) by F; repeatable, applied in\n"
+                    "order. Together \\-\\-target, \\-\\-map and \\-\\-scale replace the "
+                    "configuration's\n[profile default]."},
+    [RD_S_BUDGET_MS] = {"budget_ms", "budget-ms", 0, "X", RD_T_DOUBLE, 0.05, 1000, "5",
+                        F(budget_ms), "Limits:", "receive-to-publish budget per frame, in ms",
+                        NULL},
+    [RD_S_HOLD_MS] =
+        {"hold_ms", "hold-ms", 0, "X", RD_T_DOUBLE, 0, 10000, "100", F(hold_ms), "Limits:",
+         "distance streams: a measured pair missing from a frame keeps its last value "
+         "this long (ms)",
+         "distance streams (sensor suits): a measured pair missing from a frame keeps\n"
+         "its last value this long (ms), then drops out until measured again (the\n"
+         "protocol's \"Distance streams\"). A reload applies it to every stream."},
+    [RD_S_MAX_SUBSCRIBERS] = {"max_subscribers", "max-subscribers", 0, "N", RD_T_INT, 0, 4096, "64",
+                              F(max_subscribers), "Limits:", "subscriptions kept at most", NULL},
+    [RD_S_MAX_STREAMS] = {"max_streams", NULL, 0, "N", RD_T_INT, 1, 1024, "64", F(max_streams), "",
+                          "streams kept at most (at the next start only)", NULL},
+    [RD_S_SUBSCRIBER_TIMEOUT_MS] = {"subscriber_timeout_ms", NULL, 0, "MS", RD_T_INT, 100, 3600000,
+                                    "3000", F(subscriber_timeout_ms), "",
+                                    "a subscription expires this long after its last heartbeat",
+                                    NULL},
+    [RD_S_STREAM_TIMEOUT_MS] = {"stream_timeout_ms", NULL, 0, "MS", RD_T_INT, 100, 86400000,
+                                "10000", F(stream_timeout_ms), "",
+                                "a silent stream is retired after this long", NULL},
+    [RD_S_SOURCE_RATE] = {"source_rate", NULL, 0, "N", RD_T_INT, 1, 100000000, "20000",
+                          F(source_rate), "",
+                          "per-source token bucket: datagrams per second a source may send", NULL},
+    [RD_S_SOURCE_BURST] = {"source_burst", NULL, 0, "N", RD_T_INT, 1, 100000000, "4000",
+                           F(source_burst), "", "per-source token bucket: its depth (a burst)",
+                           NULL},
+    [RD_S_SOLVER] = {"solver", "solver", 0, "fast|paper", RD_T_SOLVER, 0, 0, "fast",
+                     F(solver_paper), "Solver:",
+                     "fast: L-BFGS preconditioned by the pairs' Gauss-Newton matrix, temporal "
+                     "term, contact weights (README \"Speed\"); paper: the paper's exact method, "
+                     "plain spectral gradient with the Zhang-Hager line search, eq. 6 weights only",
+                     "the solver every stream uses. fast: limited-memory BFGS preconditioned by\n"
+                     "the weighted pairs' Gauss-Newton matrix, with the temporal term and the\n"
+                     "contact weights (the README's \"Speed\" section). paper: the paper's exact\n"
+                     "method, the plain spectral gradient with the Zhang-Hager line search on the\n"
+                     "eq. 6 weights. A reload that changes it gives every stream a cold start."},
+    [RD_S_PAPER] = {NULL, "paper", 0, NULL, RD_T_CLI, 0, 0, NULL, 0, 0,
+                    "Solver:", "the same as --solver paper", "the same as \\-\\-solver paper."},
+    [RD_S_LOG_LEVEL] = {"log_level", "log-level", 0, "L", RD_T_LEVEL, 0, 0, "info", F(log_level),
+                        "Solver:", "error, warning, notice, info or debug", NULL},
+    [RD_S_BUSY_POLL_US] = {"busy_poll_us", "busy-poll-us", 0, "N", RD_T_INT, 0, 1000000, "0",
+                           F(busy_poll_us), "Solver:",
+                           "after each event, poll for N microseconds before sleeping: a CPU "
+                           "for lower latency",
+                           NULL},
+    [RD_S_CPU_AFFINITY] = {"cpu_affinity", "cpu-affinity", 0, "LIST", RD_T_CPUS, 0, 0, "",
+                           F(cpu_affinity), GRP_RT,
+                           "pin the daemon to these CPUs (e.g. 2 or 0,2-3; empty: any)",
+                           "pin the daemon to these CPUs (\"2\", \"0,2\\-3\"; empty: any; at the "
+                           "next start only)."},
+    [RD_S_SCHED_FIFO] =
+        {"sched_fifo", "sched-fifo", 0, "PRIO", RD_T_INT, 0, 99, "0", F(sched_fifo), GRP_RT,
+         "run SCHED_FIFO at priority PRIO (1..99; 0: the normal scheduler); "
+         "needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least PRIO",
+         "run SCHED_FIFO at priority PRIO (1..99; 0 keeps the normal scheduler);\n"
+         "needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least PRIO (at the next start\n"
+         "only)."},
+    [RD_S_MLOCKALL] = {"mlockall", "mlockall", 0, NULL, RD_T_BOOL, 0, 0, "no", F(mlockall), GRP_RT,
+                       "lock all memory (mlockall); needs CAP_IPC_LOCK or a large enough "
+                       "RLIMIT_MEMLOCK",
+                       "lock all memory (mlockall); needs CAP_IPC_LOCK or a large enough\n"
+                       "RLIMIT_MEMLOCK (at the next start only)."},
+    [RD_S_HELP] = {NULL, "help", 'h', NULL, RD_T_CLI, 0, 0, NULL, 0, 0, "",
+                   "print the options and exit", NULL},
+    [RD_S_VERSION] = {NULL, "version", 'V', NULL, RD_T_CLI, 0, 0, NULL, 0, 0, "",
+                      "print the version and exit", NULL},
 };
 
 int rd_setting_by_key(const char *key)
@@ -138,7 +138,8 @@ int rd_setting_apply(rd_config *c, int id, const char *v, char *msg, size_t cap)
 	switch (s->type) {
 	case RD_T_STRING:
 		if (strlen(v) >= s->size || (s->lo > 0 && !*v)) {
-			snprintf(msg, cap, "'%s' is %s", v, s->lo > 0 ? "empty or too long" : "too long");
+			snprintf(msg, cap, "'%s' is %s", v,
+			         s->lo > 0 ? "empty or too long" : "too long");
 			return -1;
 		}
 		memcpy(field, v, strlen(v) + 1);
@@ -155,7 +156,7 @@ int rd_setting_apply(rd_config *c, int id, const char *v, char *msg, size_t cap)
 	case RD_T_INT:
 		if (rd_parse_long(v, (long)s->lo, (long)s->hi, &l)) {
 			snprintf(msg, cap, "'%s' is not an integer in %ld..%ld", v, (long)s->lo,
-				 (long)s->hi);
+			         (long)s->hi);
 			return -1;
 		}
 		*(int *)field = (int)l;
@@ -188,8 +189,7 @@ int rd_setting_apply(rd_config *c, int id, const char *v, char *msg, size_t cap)
 		}
 		*(int *)field = k;
 		return 0;
-	case RD_T_CLI:
-		break;
+	case RD_T_CLI: break;
 	}
 	snprintf(msg, cap, "not a configuration setting");
 	return -1;
@@ -242,11 +242,11 @@ void rd_settings_help(FILE *f)
 		}
 		char lead[96];
 		int n = snprintf(lead, sizeof lead, "  %s%c%s--%s%s%s", s->shortopt ? "-" : "    ",
-				 s->shortopt ? s->shortopt : ' ', s->shortopt ? ", " : "", s->flag,
-				 s->metavar ? " " : "", s->metavar ? s->metavar : "");
+		                 s->shortopt ? s->shortopt : ' ', s->shortopt ? ", " : "", s->flag,
+		                 s->metavar ? " " : "", s->metavar ? s->metavar : "");
 		if (!s->shortopt) /* "      --flag": the short option's columns */
-			n = snprintf(lead, sizeof lead, "      --%s%s%s", s->flag, s->metavar ? " " : "",
-				     s->metavar ? s->metavar : "");
+			n = snprintf(lead, sizeof lead, "      --%s%s%s", s->flag,
+			             s->metavar ? " " : "", s->metavar ? s->metavar : "");
 		char text[1024];
 		if (s->def && *s->def)
 			snprintf(text, sizeof text, "%s (default %s)", s->help, s->def);
@@ -338,7 +338,7 @@ void rd_settings_man(FILE *f, int section)
 			}
 		} else {
 			fprintf(f, ".BI %s \" = %s\"\n", s->key,
-				s->type == RD_T_BOOL ? "yes|no" : s->metavar);
+			        s->type == RD_T_BOOL ? "yes|no" : s->metavar);
 		}
 		man_text(f, s);
 		if (section == 5 && s->flag) {

@@ -18,7 +18,7 @@
 #include "rd_settings.h"
 
 #define BEGIN ".\\\" settings: begin"
-#define END ".\\\" settings: end"
+#define END   ".\\\" settings: end"
 
 static char *slurp(const char *path, size_t *n)
 {
@@ -79,9 +79,10 @@ static int page(const char *dir, const char *name, int section, int update)
 		}
 	} else if (!same) {
 		fprintf(stderr,
-			"rd-settings-doc: %s: the option list differs from daemon/config/rd_settings.c; "
-			"run rd-settings-doc --update %s\n",
-			path, dir);
+		        "rd-settings-doc: %s: the option list differs from "
+		        "daemon/config/rd_settings.c; "
+		        "run rd-settings-doc --update %s\n",
+		        path, dir);
 	}
 	free(gen);
 	free(text);

@@ -4,11 +4,11 @@
 
 #include <stddef.h>
 
-extern const rd_input_ops rd_input_udp;	    /* rd_in_udp.c: the UDP protocol */
+extern const rd_input_ops rd_input_udp;     /* rd_in_udp.c: the UDP protocol */
 extern const rd_input_ops rd_input_devices; /* devices/rd_in_devices.c: HID and USB sensors */
 
 const rd_input_ops *const rd_inputs[] = {
-	&rd_input_udp,
-	&rd_input_devices,
-	NULL,
+    &rd_input_udp,
+    &rd_input_devices,
+    NULL,
 };

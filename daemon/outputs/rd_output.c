@@ -10,8 +10,8 @@
 extern const rd_output_ops rd_output_udp; /* rd_out_udp.c: the UDP protocol's subscribers */
 
 const rd_output_ops *const rd_outputs[] = {
-	&rd_output_udp,
-	NULL,
+    &rd_output_udp,
+    NULL,
 };
 
 void rd_outputs_stream_changed(rd_daemon *d, struct rd_stream *s)
@@ -21,7 +21,7 @@ void rd_outputs_stream_changed(rd_daemon *d, struct rd_stream *s)
 }
 
 int rd_outputs_publish(rd_daemon *d, struct rd_stream *s, uint64_t seq, int64_t capture_ns,
-		       int64_t rx_ns)
+                       int64_t rx_ns)
 {
 	int n = 0;
 	for (int i = 0; i < d->noutputs; i++)

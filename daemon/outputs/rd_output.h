@@ -53,7 +53,7 @@ typedef struct rd_output_ops {
 	 * returns (the latency is measured right after). Returns the number
 	 * of receivers it went to. */
 	int (*publish)(void *self, struct rd_stream *s, uint64_t seq, int64_t capture_ns,
-		       int64_t rx_ns);
+	               int64_t rx_ns);
 	/* Optional. How many receivers get stream s now (status); s NULL:
 	 * how many it has in all (systemd STATUS=). */
 	int (*receivers)(void *self, const struct rd_stream *s);
@@ -69,7 +69,7 @@ extern const rd_output_ops *const rd_outputs[];
 void rd_outputs_stream_changed(struct rd_daemon *d, struct rd_stream *s);
 /* Returns the receivers it went to, in all. */
 int rd_outputs_publish(struct rd_daemon *d, struct rd_stream *s, uint64_t seq, int64_t capture_ns,
-		       int64_t rx_ns);
+                       int64_t rx_ns);
 /* s NULL: every receiver of every publisher. */
 int rd_outputs_receivers(struct rd_daemon *d, const struct rd_stream *s);
 

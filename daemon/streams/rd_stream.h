@@ -27,23 +27,23 @@ typedef enum rd_drop {
 	RD_DROP_INCOMPLETE,    /* a split frame overtaken before all its parts came */
 	RD_DROP_OVERRUN,       /* replaced in the mailbox by a newer frame before solved */
 	RD_DROP_STALE_SESSION, /* from a sender session that was replaced */
-	RD_DROP_JOINTS,	       /* joint count differs from the announcement */
+	RD_DROP_JOINTS,        /* joint count differs from the announcement */
 	RD_DROP_NOT_ANNOUNCED, /* another session or skeleton hash than announced */
-	RD_DROP_NO_RIG,	       /* the stream could not be paired with its profile */
-	RD_DROP_SOLVE,	       /* the solver refused the frame */
-	RD_DROP_INPUT,	       /* positions to a distance stream or distances to a
-				* position stream (the first frame of a session decides) */
-	RD_DROP_PARTS,	       /* a distance part whose part count is not its frame's */
+	RD_DROP_NO_RIG,        /* the stream could not be paired with its profile */
+	RD_DROP_SOLVE,         /* the solver refused the frame */
+	RD_DROP_INPUT,         /* positions to a distance stream or distances to a
+	                        * position stream (the first frame of a session decides) */
+	RD_DROP_PARTS,         /* a distance part whose part count is not its frame's */
 	RD_DROP_DIST_NODE,     /* a distance pair naming no wearer joint: past the
-				* announced joints, or an End Site joint */
+	                        * announced joints, or an End Site joint */
 	RD_DROP_DIST_REFUSED,  /* the retargeter refused a batch of distances (an
-				* anchor not announced, ...: rt_retarget_dist_update) */
+	                        * anchor not announced, ...: rt_retarget_dist_update) */
 	RD_DROP_COUNT_
 } rd_drop;
 
 /* What a stream's frames carry (PROTOCOL.md "Distance streams"). */
 typedef enum rd_input {
-	RD_INPUT_NONE = 0,	/* no frame accepted in this session yet */
+	RD_INPUT_NONE = 0,      /* no frame accepted in this session yet */
 	RD_INPUT_POSITIONS = 1, /* Frame: joint positions */
 	RD_INPUT_DISTANCES = 2, /* DistanceFrame (or a local source): distances */
 } rd_input;
@@ -85,8 +85,8 @@ typedef struct rd_stream {
 	uint32_t src_hash;
 	int units, up;
 	float frame_time;
-	int has_layout; /* the sender told its channel layout */
-	int up_z;	/* announced Z up: converted to Y up inside */
+	int has_layout;  /* the sender told its channel layout */
+	int up_z;        /* announced Z up: converted to Y up inside */
 	int ann_njoints; /* joints announced, End Site joints included */
 	/* announced joint a is skeleton joint ann_joint[a], or (-1) the End
 	 * Site of skeleton joint ann_end[a] (PROTOCOL.md "End Sites") */
@@ -181,7 +181,7 @@ int rd_stream_announce(rd_daemon *d, rd_stream *s, const rd_stream_ann *an);
  * its channel layout if has_layout, and the announced-joint maps (nann
  * joints, ann_joint / ann_end as in rd_stream); then the rig is built. */
 void rd_stream_set_skeleton(rd_daemon *d, rd_stream *s, const rt_skeleton *src, int nann,
-			    const int *ann_joint, const int *ann_end);
+                            const int *ann_joint, const int *ann_end);
 /* New room anchors of an announcement that is otherwise a repeat. */
 void rd_stream_anchors(rd_stream *s, int n, const double (*a)[3]);
 /* Whether a frame of (session, skeleton hash) belongs to s:
@@ -195,7 +195,7 @@ void rd_stream_drop(rd_daemon *d, rd_stream *s, rd_drop why);
  * and axes, announced-joint order): into the mailbox. The caller checked
  * joints, rig, input kind and that seq is newer than the last. */
 void rd_stream_positions(rd_stream *s, uint64_t seq, int64_t capture_ns, int64_t rx_ns,
-			 const float (*pos)[3]);
+                         const float (*pos)[3]);
 /* Whether a part (parts 0: a local batch) of distance frame seq can be
  * taken: RD_DROP_COUNT_, or why not (the caller counts it). */
 rd_drop rd_stream_dist_check(const rd_stream *s, uint64_t seq, uint32_t part, uint32_t parts);
@@ -203,7 +203,7 @@ rd_drop rd_stream_dist_check(const rd_stream *s, uint64_t seq, uint32_t part, ui
  * distance frame seq: s->d_buf[0..n), wearer joints, stream units. 0, or
  * RT_ERR_INVALID when the retargeter refused it (counted, logged). */
 int rd_stream_dist_take(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t capture_ns, int64_t rx_ns,
-			int n, uint32_t part, uint32_t parts, int end, rt_err *err);
+                        int n, uint32_t part, uint32_t parts, int end, rt_err *err);
 /* A distance in the stream's units as the retargeter takes it. */
 double rd_stream_length_in(const rd_stream *s, double d);
 
@@ -231,8 +231,8 @@ double rd_stream_length_in(const rd_stream *s, double d);
  * wearer cannot be paired with its profile is returned unrigged, in the
  * error state a UDP stream gets (rig_error; its distances are refused). */
 rd_stream *rd_stream_local(rd_daemon *d, const char *name, uint64_t session,
-			   const rt_skeleton *wearer, int units, int up_z, int nanchors,
-			   const double (*anchors)[3], rt_err *err);
+                           const rt_skeleton *wearer, int units, int up_z, int nanchors,
+                           const double (*anchors)[3], rt_err *err);
 /* Distances of frame seq (joint indices of the wearer skeleton as given;
  * b may be RT_ANCHOR_NODE(k); distances in the wearer's units) measured at
  * capture_ns (the source's clock) and received at rx_ns (CLOCK_MONOTONIC):
@@ -244,8 +244,8 @@ rd_stream *rd_stream_local(rd_daemon *d, const char *name, uint64_t session,
  * RTW_MAX_DIST_PAIRS, refused by the retargeter), or not at all when s has
  * no local source attached (gone, or a UDP sender's now). */
 int rd_stream_local_distances(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t capture_ns,
-			      int64_t rx_ns, const rt_dist_meas *m, int n, int end_of_frame,
-			      rt_err *err);
+                              int64_t rx_ns, const rt_dist_meas *m, int n, int end_of_frame,
+                              rt_err *err);
 /* The source went away: counted, stream kept for its subscribers until
  * the usual retirement. */
 void rd_stream_local_gone(rd_daemon *d, rd_stream *s);

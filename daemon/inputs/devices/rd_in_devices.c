@@ -85,12 +85,12 @@ static void dev_report(void *self, FILE *f, int part, int counters)
 }
 
 const rd_input_ops rd_input_devices = {
-	.name = "devices",
-	.size = sizeof(in_devices),
-	.open = dev_open,
-	.close = dev_close,
-	.prepare = dev_prepare,
-	.reload = dev_reload,
-	.tick = dev_tick,
-	.report = dev_report,
+    .name = "devices",
+    .size = sizeof(in_devices),
+    .open = dev_open,
+    .close = dev_close,
+    .prepare = dev_prepare,
+    .reload = dev_reload,
+    .tick = dev_tick,
+    .report = dev_report,
 };

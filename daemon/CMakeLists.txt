@@ -39,11 +39,13 @@ target_link_libraries(retargetd PRIVATE retargetd-modules)
 install(TARGETS retargetd RUNTIME DESTINATION ${CMAKE_INSTALL_SBINDIR})
 
 # the man pages' option lists from the settings table (not installed):
-# the man_settings test checks them, --update rewrites them
+# the man_settings test checks them and the example config's [daemon]
+# defaults, --update rewrites the lists
 add_executable(rd-settings-doc config/rd_settings_doc.c)
 target_link_libraries(rd-settings-doc PRIVATE retargetd-modules)
 add_test(NAME man_settings
-  COMMAND rd-settings-doc --check ${PROJECT_SOURCE_DIR}/docs/man)
+  COMMAND rd-settings-doc --check ${PROJECT_SOURCE_DIR}/docs/man
+          ${PROJECT_SOURCE_DIR}/systemd/retargetd.conf.example)
 
 add_executable(retargetctl retargetctl.c)
 target_compile_definitions(retargetctl PRIVATE RD_VERSION="${PROJECT_VERSION}")

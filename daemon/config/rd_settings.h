@@ -7,7 +7,9 @@
  * parser, `retargetd --help` and the option lists of retargetd(8) and
  * retargetd.conf(5) (between their "settings: begin/end" markers, checked
  * by the man_settings test, rewritten by `rd-settings-doc --update`) all
- * come from this table, so they cannot drift apart.
+ * come from this table, so they cannot drift apart; the same test checks
+ * that systemd/retargetd.conf.example shows every [daemon] key with this
+ * table's default.
  *
  * Adding a setting: a field in rd_config (rd_config.h), an id below and a
  * row in rd_settings.c; then `build/daemon/rd-settings-doc --update docs/man`.

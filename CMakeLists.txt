@@ -99,9 +99,10 @@ set(CPACK_PACKAGING_INSTALL_PREFIX "/usr")
 set(CPACK_DEBIAN_FILE_NAME DEB-DEFAULT)
 set(CPACK_DEBIAN_PACKAGE_SECTION net)
 set(CPACK_DEBIAN_PACKAGE_PRIORITY optional)
+# libjansson4: glTF / VRM avatars (daemon/core/rt_gltf.c)
 # libhidapi-hidraw0, libusb-1.0-0, libudev1: the sensor devices (rd_device.c)
 set(CPACK_DEBIAN_PACKAGE_DEPENDS
-  "libc6 (>= 2.34), libprotobuf-c1 (>= 1.0.1), libinih1 (>= 53), libsystemd0 (>= 246), libhidapi-hidraw0 (>= 0.10), libusb-1.0-0 (>= 2:1.0.21), libudev1 (>= 183)")
+  "libc6 (>= 2.34), libprotobuf-c1 (>= 1.0.1), libinih1 (>= 53), libjansson4 (>= 2.13), libsystemd0 (>= 246), libhidapi-hidraw0 (>= 0.10), libusb-1.0-0 (>= 2:1.0.21), libudev1 (>= 183)")
 # procps: /bin/kill for the unit's ExecReload (minbase Debian lacks it)
 set(CPACK_DEBIAN_PACKAGE_RECOMMENDS "systemd, udev, procps")
 set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA

@@ -1,5 +1,5 @@
 # retarget: the offline BVH tool
-add_executable(retarget-tool retarget.c outfile.c)
+add_executable(retarget-tool retarget.c outfile.c avatar_out.c)
 set_target_properties(retarget-tool PROPERTIES OUTPUT_NAME retarget)
 target_link_libraries(retarget-tool PRIVATE retarget)
 target_compile_definitions(retarget-tool PRIVATE RT_VERSION="${PROJECT_VERSION}")

@@ -1,6 +1,7 @@
 /* retarget: offline retargeting of a BVH take onto another skeleton.
  *
- *   retarget SRC.bvh -o OUT.bvh [--target TGT.bvh [--map MAP]]
+ *   retarget SRC.bvh -o OUT.bvh|OUT.vrma [--target TGT.bvh|AVATAR.vrm [--map MAP]]
+ *            [--format bvh|vrma] [--print-map]
  *            [--scale NAME=F]... [--method edm|rotations] [--iters N]
  *            [--first-iters N] [--budget-ms X] [--stats STATS.jsonl]
  *            [--distances SPEC [--units U] [--noise-mm S] [--dropout P]
@@ -17,6 +18,7 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "avatar_out.h"
 #include "outfile.h"
 #include "rt_bvh.h"
 #include "rt_math.h"
@@ -36,7 +38,15 @@ static const char usage_text[] =
 	"\n"
 	"Target skeleton (default: the source skeleton itself):\n"
 	"  -t, --target TGT.bvh   use TGT.bvh's HIERARCHY; joints matched by name\n"
-	"  -m, --map MAP          joint-name map, one 'SOURCE TARGET' per line\n"
+	"  -t, --target AVATAR.vrm  an avatar: VRM 0.x / 1.0, or a .glb / .gltf whose\n"
+	"                         node names are humanoid (Mixamo, VRoid, Unity); the\n"
+	"                         source's humanoid bones are found by name (CMU,\n"
+	"                         Bandai, Mixamo, VRM/Unity families)\n"
+	"  -m, --map MAP          joint-name map, one 'SOURCE TARGET' per line; for an\n"
+	"                         avatar 'SOURCE BONE' (VRM bone names; SOURCE '-'\n"
+	"                         drops the bone), overriding or completing the guess\n"
+	"      --print-map        print which source joint drives which avatar bone\n"
+	"                         and exit\n"
 	"  -s, --scale NAME=F     multiply the length of every bone leaving joint\n"
 	"                         NAME by F (NAME may be a glob: '*ForeArm=1.35');\n"
 	"                         repeatable, applied in order after --target\n"
@@ -65,7 +75,11 @@ static const char usage_text[] =
 	"      --hold-ms X        a missing pair keeps its last value this long\n"
 	"                         (default 100)\n"
 	"Output:\n"
-	"  -o, --output OUT.bvh   the retargeted motion (required)\n"
+	"  -o, --output OUT.bvh   the retargeted motion (required); onto an avatar the\n"
+	"                         avatar's humanoid skeleton (VRM bone names, metres)\n"
+	"      --format bvh|vrma  avatar output as BVH or VRM Animation (.vrma, glTF\n"
+	"                         2.0 + VRMC_vrm_animation); default: by OUT's\n"
+	"                         extension\n"
 	"      --stats FILE       one JSON object per frame (solver figures and the\n"
 	"                         solved joint positions, target joint order)\n"
 	"      --report           print timing and quality, side by side with the\n"
@@ -85,7 +99,8 @@ typedef struct opts {
 	const char *src, *out, *target, *map, *stats;
 	const char *scales[RT_MAX_JOINTS];
 	int nscales;
-	int report, quiet;
+	int report, quiet, print_map;
+	avatar_format format;
 	rt_retarget_opts ro;
 	const char *distances, *anchors;
 	double m_per_unit, noise_mm, dropout;
@@ -114,7 +129,8 @@ static int parse_int(const char *s, int *v)
 static int parse_args(int argc, char **argv, opts *o)
 {
 	enum { O_METHOD = 256, O_ITERS, O_FIRST, O_BUDGET, O_STATS, O_REPORT, O_PAPER,
-	       O_DIST, O_UNITS, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED, O_HOLD };
+	       O_DIST, O_UNITS, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED, O_HOLD,
+	       O_FORMAT, O_PRINT_MAP };
 	static const struct option lo[] = {
 		{"output", required_argument, 0, 'o'},
 		{"target", required_argument, 0, 't'},
@@ -134,6 +150,8 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"anchors", required_argument, 0, O_ANCHORS},
 		{"seed", required_argument, 0, O_SEED},
 		{"hold-ms", required_argument, 0, O_HOLD},
+		{"format", required_argument, 0, O_FORMAT},
+		{"print-map", no_argument, 0, O_PRINT_MAP},
 		{"quiet", no_argument, 0, 'q'},
 		{"help", no_argument, 0, 'h'},
 		{"version", no_argument, 0, 'V'},
@@ -224,6 +242,15 @@ static int parse_args(int argc, char **argv, opts *o)
 			break;
 		}
 		case O_REPORT: o->report = 1; break;
+		case O_PRINT_MAP: o->print_map = 1; break;
+		case O_FORMAT:
+			if (!strcmp(optarg, "bvh"))
+				o->format = AVATAR_FMT_BVH;
+			else if (!strcmp(optarg, "vrma"))
+				o->format = AVATAR_FMT_VRMA;
+			else
+				return bad("--format: '%s' is not bvh or vrma", optarg);
+			break;
 		case O_PAPER: rt_retarget_opts_paper(&o->ro); break;
 		case 'q': o->quiet = 1; break;
 		case 'h': fputs(usage_text, stdout); exit(0);
@@ -237,8 +264,16 @@ static int parse_args(int argc, char **argv, opts *o)
 	if (optind + 1 < argc)
 		return bad("unexpected argument '%s'", argv[optind + 1]);
 	o->src = argv[optind];
-	if (!o->out)
+	if (o->print_map && !(o->target && rt_is_avatar_path(o->target)))
+		return bad("%s--print-map needs --target AVATAR.vrm|.glb|.gltf", "");
+	if (!o->out && !o->print_map)
 		return bad("%sno output given (-o OUT.bvh)", "");
+	if (!o->format && o->out)
+		o->format = avatar_format_of(o->out);
+	if (o->format == AVATAR_FMT_VRMA && !(o->target && rt_is_avatar_path(o->target)))
+		return bad("%sVRM Animation output needs --target AVATAR.vrm|.glb|.gltf", "");
+	if (o->target && rt_is_avatar_path(o->target) && (o->nscales || o->distances))
+		return bad("%s--scale and --distances do not apply to an avatar target", "");
 	if (o->map && !o->target)
 		return bad("%s--map needs --target", "");
 	if (!o->distances && (o->anchors || o->noise_mm > 0 || o->dropout > 0))
@@ -345,7 +380,17 @@ int main(int argc, char **argv)
 
 	static rt_skeleton tgt;
 	int map[RT_MAX_JOINTS];
-	if (o.target) {
+	static avatar_target av;
+	const int avatar = o.target && rt_is_avatar_path(o.target);
+	if (avatar) {
+		if (avatar_target_load(&av, &src.skel, o.src, o.target, o.map, &tgt, map, &err))
+			goto bad_input;
+		if (o.print_map) {
+			avatar_print_map(&av, &src.skel, stdout);
+			rt_bvh_free(&src);
+			return 0;
+		}
+	} else if (o.target) {
 		if (rt_bvh_load_skeleton(o.target, &tgt, &err))
 			goto bad_input;
 		static rt_namemap nm;
@@ -387,6 +432,8 @@ int main(int argc, char **argv)
 		for (int p = 0; p < rig.np; p++)
 			rt_v3scale(acc[p], acc[p], 1.0 / used);
 		rt_rig_set_reference(&rig, (const double(*)[3])acc);
+		if (avatar)
+			rig.leg_ratio = av.ar.leg_ratio;
 		free(acc);
 		free(pos);
 		free(end);
@@ -495,12 +542,21 @@ int main(int argc, char **argv)
 			progress(f, nf);
 	}
 
+	double *avm = avatar ? avatar_motion(&av, out, nf) : NULL;
+	if (avatar && !avm) {
+		fprintf(stderr, "retarget: out of memory\n");
+		return 1;
+	}
+	double floor_shift = avatar ? avatar_floor(&av, &src.skel, src.motion, avm, nf) : 0;
 	outfile ob;
 	if (outfile_open(&ob, "retarget", o.out)) {
 		outfile_abort(&so);
 		return 1;
 	}
-	if (rt_bvh_write(ob.f, &tgt, out, nf, src.frame_time)) {
+	if (avatar ? (o.format == AVATAR_FMT_VRMA
+			      ? avatar_write_vrma(&av, ob.f, avm, nf, src.frame_time)
+			      : avatar_write_bvh(&av, ob.f, avm, nf, src.frame_time))
+		   : rt_bvh_write(ob.f, &tgt, out, nf, src.frame_time)) {
 		fprintf(stderr, "retarget: %s: write failed\n", o.out);
 		outfile_abort(&ob);
 		outfile_abort(&so);
@@ -566,6 +622,16 @@ int main(int argc, char **argv)
 				  (double)b.mirrored_frames, !!base, "%.0f");
 		printf("  close-pair samples                 %ld (pairs >= 2 bones apart, source d/tau < 0.1)\n",
 		       q.close_samples);
+		if (avatar) {
+			avatar_quality aq;
+			avatar_measure(&av, &src.skel, src.motion, avm, nf, &aq);
+			printf("  avatar %-27s %s, %d bones\n", "", o.target, av.a.skel.njoints);
+			printf("  avatar bone-length error (m)       max %.2e\n", aq.bone_err_max);
+			printf("  avatar floor shift (m)             %+.4f\n", floor_shift);
+			printf("  avatar mirrored elbows/knees       %ld frames\n", aq.mirrored_frames);
+			printf("  avatar feet when the source's are on the floor: %ld frames, height mean %+.4f m, worst %+.4f m\n",
+			       aq.foot_frames, aq.foot_mean, aq.foot_max);
+		}
 		if (o.distances) {
 			/* the same suit, noise and seed, side by side with the
 			 * position input */
@@ -605,6 +671,7 @@ int main(int argc, char **argv)
 	free(sp);
 	free(op);
 	free(meas);
+	free(avm);
 	return 0;
 
 bad_input:

@@ -3,6 +3,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "rt_avatar.h"
 #include "rt_bvh.h"
 
 void rd_skel_layout(rt_skeleton *s)
@@ -75,7 +76,7 @@ static int load_one(rd_profile *p, const rd_profile_def *d, rt_err *err)
 	p->def = *d;
 	if (d->target[0]) {
 		rt_err e;
-		if (rt_bvh_load_skeleton(d->target, &p->tgt, &e))
+		if (rt_target_load_skeleton(d->target, &p->tgt, &e))
 			return rt_err_set(err, RT_ERR_PARSE, "profile %s: %s", d->name, e.msg);
 		for (int i = 0; i < d->nscales; i++)
 			if (rt_skel_scale_arg(&p->tgt, d->scales[i], &e) < 0)

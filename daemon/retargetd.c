@@ -38,6 +38,8 @@ static const char usage_text[] =
 	"Default profile (as the retarget tool; together they replace the config's\n"
 	"[profile default]):\n"
 	"  -t, --target TGT.bvh   retarget onto TGT.bvh's HIERARCHY, joints by name\n"
+	"                         (or AVATAR.vrm/.glb/.gltf: its humanoid skeleton,\n"
+	"                         VRM bone names, metres)\n"
 	"  -m, --map MAP          joint-name map, one 'SOURCE TARGET' per line\n"
 	"  -s, --scale NAME=F     multiply the bones leaving joint NAME (a glob) by F;\n"
 	"                         repeatable, applied in order\n"

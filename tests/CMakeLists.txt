@@ -20,6 +20,9 @@ add_subdirectory(unit)
 # The retarget command end to end (bad input, atomic output, --stats).
 add_test(NAME retarget_cli
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli/test_retarget_cli.sh $<TARGET_FILE:retarget-tool> ${RT_TEST_DATA})
+# The retarget command onto VRM avatars (BVH and VRMA out, --print-map, bad avatars).
+add_test(NAME retarget_avatar_cli
+  COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli/test_retarget_avatar.sh $<TARGET_FILE:retarget-tool> ${RT_TEST_DATA} ${RT_SHARED_MOCAP})
 add_subdirectory(integration)
 add_subdirectory(system)
 # Real kernel devices in a QEMU guest (uhid, USB gadgets): tests/vm/vm-run.sh.

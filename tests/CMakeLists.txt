@@ -23,6 +23,10 @@ add_test(NAME retarget_cli
 # The retarget command onto VRM avatars (BVH and VRMA out, --print-map, bad avatars).
 add_test(NAME retarget_avatar_cli
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli/test_retarget_avatar.sh $<TARGET_FILE:retarget-tool> ${RT_TEST_DATA} ${RT_SHARED_MOCAP})
+# Blender imports the avatar BVH and VRMA (skips, 77, without blender).
+add_test(NAME retarget_avatar_blender
+  COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli/test_blender_avatar.sh $<TARGET_FILE:retarget-tool> ${RT_TEST_DATA})
+set_tests_properties(retarget_avatar_blender PROPERTIES SKIP_RETURN_CODE 77)
 add_subdirectory(integration)
 add_subdirectory(system)
 # Real kernel devices in a QEMU guest (uhid, USB gadgets): tests/vm/vm-run.sh.

@@ -408,7 +408,7 @@ int main(int argc, char **argv)
 			goto bad_input;
 
 	static rt_rig rig;
-	if (rt_rig_build(&rig, &src.skel, &tgt, map, &err))
+	if (rt_rig_build(&rig, avatar ? &av.ar.src : &src.skel, &tgt, map, &err))
 		goto bad_input;
 
 	/* Legs: the two lowest leaves of the source on average over the take. */
@@ -423,7 +423,7 @@ int main(int argc, char **argv)
 		}
 		int used = 0;
 		for (int f = 0; f < src.nframes; f += 1 + src.nframes / 200, used++) {
-			rt_skel_fk(&src.skel, src.motion + (size_t)f * src.skel.nchannels,
+			rt_skel_fk(&rig.src, src.motion + (size_t)f * src.skel.nchannels,
 				   pos, NULL, end);
 			rt_rig_src_points(&rig, (const double(*)[3])pos, (const double(*)[3])end, pts);
 			for (int p = 0; p < rig.np; p++)
@@ -528,7 +528,7 @@ int main(int argc, char **argv)
 			}
 		}
 		if (o.report) {
-			rt_skel_fk(&src.skel, sf, pos, NULL, end);
+			rt_skel_fk(&rig.src, sf, pos, NULL, end);
 			rt_rig_src_points(&rig, (const double(*)[3])pos, (const double(*)[3])end, sp);
 			output_points(&rig, tf, pos, end, op);
 			rt_metrics_add(&mq, (const double(*)[3])sp, (const double(*)[3])op);

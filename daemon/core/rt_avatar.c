@@ -461,8 +461,6 @@ static int vrm_bones(const rt_gltf *g, rt_avatar *a, rt_err *err)
  * direction, this fraction of the bone it hangs from. */
 static double leaf_fraction(int b)
 {
-	if (b == RT_HB_HEAD)
-		return 1.0; /* neck -> head again: about the head's height */
 	if (b == RT_HB_LEFT_HAND || b == RT_HB_RIGHT_HAND)
 		return 0.75;
 	if (b == RT_HB_LEFT_TOES || b == RT_HB_RIGHT_TOES)
@@ -470,6 +468,232 @@ static double leaf_fraction(int b)
 	if (b == RT_HB_LEFT_FOOT || b == RT_HB_RIGHT_FOOT)
 		return 0.35;
 	return 0.8;
+}
+
+const char *rt_surf_name(int k)
+{
+	static const char *const n[RT_SURF_COUNT] = {"headTop", "face", "leftHandTip",
+						     "rightHandTip"};
+	return k >= 0 && k < RT_SURF_COUNT ? n[k] : "?";
+}
+
+/* The humanoid bone a node belongs to: itself or its nearest humanoid
+ * ancestor (-1: none). */
+static int owner_bone(const rt_gltf *g, const rt_avatar *a, int node)
+{
+	for (int k = node; k >= 0; k = g->nodes[k].parent)
+		for (int b = 0; b < RT_HB_COUNT; b++)
+			if (a->node[b] == k)
+				return b;
+	return -1;
+}
+
+/* Which surface group a bone's vertices feed: 0 head, 1 left hand (and
+ * fingers), 2 right hand, -1 none. */
+static int surf_group(int b)
+{
+	if (b == RT_HB_HEAD || b == RT_HB_LEFT_EYE || b == RT_HB_RIGHT_EYE || b == RT_HB_JAW)
+		return 0;
+	if (b == RT_HB_LEFT_HAND || (b >= RT_HB_FINGERS && b < RT_HB_FINGERS + 15))
+		return 1;
+	if (b == RT_HB_RIGHT_HAND || b >= RT_HB_FINGERS + 15)
+		return 2;
+	return -1;
+}
+
+typedef struct surf_acc {
+	double top[3], front[3], tip[2][3];
+	double top_y, front_z, tip_d[2];
+	long n[3];
+} surf_acc;
+
+static void surf_vertex(const rt_avatar *a, surf_acc *s, int grp, const double p[3])
+{
+	if (grp == 0) {
+		if (!s->n[0] || p[1] > s->top_y) {
+			s->top_y = p[1];
+			rt_v3copy(s->top, p);
+		}
+		/* the face: the most forward vertex above the head joint */
+		double z = a->forward * p[2];
+		if (p[1] >= a->rest[RT_HB_HEAD][1] && (!s->front_z || z > s->front_z)) {
+			s->front_z = z;
+			rt_v3copy(s->front, p);
+		}
+	} else {
+		int side = grp - 1;
+		int hb = side ? RT_HB_RIGHT_HAND : RT_HB_LEFT_HAND;
+		double dir[3], d[3];
+		rt_v3sub(dir, a->rest[hb], a->rest[hb - 1]);
+		rt_v3normalize(dir);
+		rt_v3sub(d, p, a->rest[hb]);
+		double t = rt_v3dot(d, dir);
+		if (!s->n[grp] || t > s->tip_d[side]) {
+			s->tip_d[side] = t;
+			rt_v3copy(s->tip[side], p);
+		}
+	}
+	s->n[grp]++;
+}
+
+/* Read the mesh vertices at rest and fill a->surf where they say. A mesh
+ * the reader cannot use (external buffers, a bad accessor) is an error:
+ * the avatar is wrong, not just its surfaces. */
+static int surfaces(const rt_gltf *g, rt_avatar *a, rt_err *err)
+{
+	json_t *nodes = json_object_get((json_t *)g->json, "nodes");
+	json_t *meshes = json_object_get((json_t *)g->json, "meshes");
+	json_t *skins = json_object_get((json_t *)g->json, "skins");
+	surf_acc acc;
+	memset(&acc, 0, sizeof acc);
+	for (int i = 0; i < g->nnodes && g->bin; i++) {
+		json_t *nd = json_array_get(nodes, (size_t)i);
+		json_t *mi = json_object_get(nd, "mesh");
+		if (!json_is_integer(mi))
+			continue;
+		json_t *mesh = json_array_get(meshes, (size_t)json_integer_value(mi));
+		json_t *prims = json_object_get(mesh, "primitives");
+		json_t *si = json_object_get(nd, "skin");
+		json_t *skin = json_is_integer(si) ? json_array_get(skins, (size_t)json_integer_value(si)) : NULL;
+		if (!json_is_array(prims) || (json_is_integer(si) && !json_is_object(skin)))
+			return rt_err_set(err, RT_ERR_PARSE, "%s: node %d: bad mesh or skin", g->path, i);
+		/* skin: joint nodes, their skinning matrices J * IBM, owners */
+		int nj = 0;
+		double (*M)[16] = NULL;
+		int *own = NULL;
+		if (skin) {
+			json_t *joints = json_object_get(skin, "joints");
+			nj = json_is_array(joints) ? (int)json_array_size(joints) : 0;
+			if (nj <= 0 || nj > RT_GLTF_MAX_NODES)
+				return rt_err_set(err, RT_ERR_PARSE, "%s: skin of node %d has no joints", g->path, i);
+			M = calloc((size_t)nj, sizeof *M);
+			own = calloc((size_t)nj, sizeof *own);
+			double *ibm = NULL;
+			long nibm = 0;
+			int nc = 0, rc = 0;
+			json_t *ib = json_object_get(skin, "inverseBindMatrices");
+			if (M && own && json_is_integer(ib))
+				rc = rt_gltf_accessor(g, (int)json_integer_value(ib), &ibm, &nibm, &nc, err);
+			if (!M || !own || rc || (ibm && (nc != 16 || nibm < nj))) {
+				free(M);
+				free(own);
+				free(ibm);
+				return rc ? rc : rt_err_set(err, RT_ERR_PARSE, "%s: bad skin on node %d", g->path, i);
+			}
+			for (int k = 0; k < nj; k++) {
+				json_t *jn = json_array_get(joints, (size_t)k);
+				json_int_t n = json_is_integer(jn) ? json_integer_value(jn) : -1;
+				if (n < 0 || n >= g->nnodes) {
+					free(M);
+					free(own);
+					free(ibm);
+					return rt_err_set(err, RT_ERR_PARSE, "%s: skin joint %d is past the nodes", g->path, k);
+				}
+				double I[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+				const double *B = ibm ? ibm + 16 * k : I;
+				for (int c = 0; c < 4; c++)
+					for (int r = 0; r < 4; r++) {
+						double x = 0;
+						for (int q = 0; q < 4; q++)
+							x += g->nodes[n].global[q * 4 + r] * B[c * 4 + q];
+						M[k][c * 4 + r] = x;
+					}
+				own[k] = owner_bone(g, a, (int)n);
+			}
+			free(ibm);
+		}
+		int rigid = owner_bone(g, a, i);
+		for (size_t pi = 0; pi < json_array_size(prims); pi++) {
+			json_t *at = json_object_get(json_array_get(prims, pi), "attributes");
+			json_t *jp = json_object_get(at, "POSITION");
+			json_t *jj = json_object_get(at, "JOINTS_0"), *jw = json_object_get(at, "WEIGHTS_0");
+			if (!json_is_integer(jp))
+				continue;
+			double *P = NULL, *J = NULL, *W = NULL;
+			long np = 0, n2 = 0, n3 = 0;
+			int c1 = 0, c2 = 0, c3 = 0;
+			int rc = rt_gltf_accessor(g, (int)json_integer_value(jp), &P, &np, &c1, err);
+			int skinned = skin && json_is_integer(jj) && json_is_integer(jw);
+			if (!rc && skinned)
+				rc = rt_gltf_accessor(g, (int)json_integer_value(jj), &J, &n2, &c2, err);
+			if (!rc && skinned)
+				rc = rt_gltf_accessor(g, (int)json_integer_value(jw), &W, &n3, &c3, err);
+			if (!rc && (c1 != 3 || (skinned && (n2 != np || n3 != np || c2 != 4 || c3 != 4))))
+				rc = rt_err_set(err, RT_ERR_PARSE, "%s: node %d: POSITION / JOINTS_0 / WEIGHTS_0 do not agree",
+						g->path, i);
+			for (long v = 0; !rc && v < np; v++) {
+				double p[3], q[3] = {0, 0, 0};
+				int grp;
+				if (skinned) {
+					int best = 0;
+					for (int k = 0; k < 4; k++) {
+						int jk = (int)J[v * 4 + k];
+						if (jk < 0 || jk >= nj) {
+							rc = rt_err_set(err, RT_ERR_PARSE,
+									"%s: node %d: vertex %ld has joint %d of %d",
+									g->path, i, v, jk, nj);
+							break;
+						}
+						double t[3];
+						rt_mat4_point(M[jk], P + 3 * v, t);
+						rt_v3axpy(q, q, W[v * 4 + k], t);
+						if (W[v * 4 + k] > W[v * 4 + best])
+							best = k;
+					}
+					rt_v3copy(p, q);
+					grp = surf_group(own[(int)J[v * 4 + best]]);
+				} else {
+					rt_mat4_point(g->nodes[i].global, P + 3 * v, p);
+					grp = surf_group(rigid);
+				}
+				if (!rc && grp >= 0 && isfinite(p[0] + p[1] + p[2]))
+					surf_vertex(a, &acc, grp, p);
+			}
+			free(P);
+			free(J);
+			free(W);
+			if (rc) {
+				free(M);
+				free(own);
+				return rc;
+			}
+		}
+		free(M);
+		free(own);
+	}
+	/* what the mesh said, else from the bones */
+	const double *head = a->rest[RT_HB_HEAD];
+	double up[3];
+	rt_v3sub(up, head, a->rest[a->node[RT_HB_NECK] >= 0 ? RT_HB_NECK : RT_HB_SPINE]);
+	double hl = a->node[RT_HB_NECK] >= 0 ? rt_v3norm(up) : 0.5 * rt_v3norm(up);
+	if (acc.n[0] && acc.top_y > head[1]) {
+		rt_v3set(a->surf[RT_SURF_HEAD_TOP], head[0], acc.top_y, head[2]);
+		a->surf_mesh[RT_SURF_HEAD_TOP] = 1;
+	} else {
+		rt_v3set(a->surf[RT_SURF_HEAD_TOP], head[0], head[1] + hl, head[2]);
+	}
+	double top = a->surf[RT_SURF_HEAD_TOP][1] - head[1];
+	if (acc.front_z != 0 && a->forward * (acc.front[2] - head[2]) > 0) {
+		rt_v3set(a->surf[RT_SURF_FACE], head[0], acc.front[1], acc.front[2]);
+		a->surf_mesh[RT_SURF_FACE] = 1;
+	} else {
+		rt_v3set(a->surf[RT_SURF_FACE], head[0], head[1] + 0.45 * top,
+			 head[2] + a->forward * 0.5 * top);
+	}
+	for (int side = 0; side < 2; side++) {
+		int hb = side ? RT_HB_RIGHT_HAND : RT_HB_LEFT_HAND;
+		int k = side ? RT_SURF_RIGHT_HAND_TIP : RT_SURF_LEFT_HAND_TIP;
+		double dir[3];
+		rt_v3sub(dir, a->rest[hb], a->rest[hb - 1]);
+		double fl = rt_v3normalize(dir);
+		if (acc.n[1 + side] && acc.tip_d[side] > 0) {
+			rt_v3axpy(a->surf[k], a->rest[hb], acc.tip_d[side], dir);
+			a->surf_mesh[k] = 1;
+		} else {
+			rt_v3axpy(a->surf[k], a->rest[hb], 0.75 * fl, dir);
+		}
+	}
+	return 0;
 }
 
 int rt_avatar_from_gltf(const rt_gltf *g, rt_avatar *a, rt_err *err)
@@ -544,7 +768,18 @@ int rt_avatar_from_gltf(const rt_gltf *g, rt_avatar *a, rt_err *err)
 					  g->path);
 	}
 	s->nchannels = chan;
-	/* End Sites on the leaves */
+	/* facing: VRM 0.x -Z, VRM 1.0 +Z; a plain glTF by where its toes
+	 * (or, without toes, its feet past the ankles' line) point */
+	if (a->vrm >= 0) {
+		a->forward = a->vrm == 1 ? 1 : -1;
+	} else {
+		int toe = a->node[RT_HB_LEFT_TOES] >= 0 ? RT_HB_LEFT_TOES : RT_HB_LEFT_FOOT;
+		double dz = a->rest[toe][2] - a->rest[toe - 1][2];
+		a->forward = dz < 0 ? -1 : 1;
+	}
+	if ((rc = surfaces(g, a, err)))
+		return rc;
+	/* End Sites on the leaves (the head's: its top) */
 	double lo = 1e300, hi = -1e300;
 	for (int j = 0; j < s->njoints; j++) {
 		int leaf = 1;
@@ -555,7 +790,10 @@ int rt_avatar_from_gltf(const rt_gltf *g, rt_avatar *a, rt_err *err)
 		rt_v3sub(p, a->rest[a->bone_of[j]], a->rest[a->bone_of[0]]);
 		if (leaf && J->parent >= 0) {
 			J->has_end = 1;
-			rt_v3scale(J->end_offset, J->offset, leaf_fraction(a->bone_of[j]));
+			if (a->bone_of[j] == RT_HB_HEAD)
+				rt_v3sub(J->end_offset, a->surf[RT_SURF_HEAD_TOP], a->rest[RT_HB_HEAD]);
+			else
+				rt_v3scale(J->end_offset, J->offset, leaf_fraction(a->bone_of[j]));
 		}
 		double y = a->rest[a->bone_of[j]][1];
 		lo = fmin(lo, y);
@@ -600,6 +838,79 @@ int rt_target_load_skeleton(const char *path, rt_skeleton *s, rt_err *err)
 }
 
 /* ---------------------------------------------------------- avatar rig */
+
+/* Rotation taking vectors a[] to b[] (n of them, weights w): with a
+ * primary (index pr) and a left/right pair (lf, rt), the primary exactly
+ * and the pair's left-to-right line as closely as it can; otherwise the
+ * shortest arc (one vector) or the best rotation. */
+static void fit_rotation(int n, const double (*a)[3], const double (*b)[3], const double *w,
+			 int pr, int lf, int rt, double R[4])
+{
+	if (pr >= 0 && lf >= 0 && rt >= 0) {
+		double fa[9], fb[9];
+		for (int s = 0; s < 2; s++) {
+			const double (*v)[3] = s ? b : a;
+			double *F = s ? fb : fa;
+			double e1[3], e2[3], e3[3], l[3];
+			rt_v3copy(e1, v[pr]);
+			rt_v3normalize(e1);
+			rt_v3sub(l, v[lf], v[rt]);
+			rt_v3axpy(e2, l, -rt_v3dot(l, e1), e1);
+			if (rt_v3normalize(e2) <= 0) {
+				pr = -1;
+				break;
+			}
+			rt_v3cross(e3, e1, e2);
+			for (int r = 0; r < 3; r++) {
+				F[r * 3 + 0] = e1[r];
+				F[r * 3 + 1] = e2[r];
+				F[r * 3 + 2] = e3[r];
+			}
+		}
+		if (pr >= 0) {
+			double m[9];
+			for (int r = 0; r < 3; r++)
+				for (int c = 0; c < 3; c++)
+					m[r * 3 + c] = fb[r * 3 + 0] * fa[c * 3 + 0] +
+						       fb[r * 3 + 1] * fa[c * 3 + 1] +
+						       fb[r * 3 + 2] * fa[c * 3 + 2];
+			rt_mat_to_q(R, m);
+			rt_qnormalize(R);
+			return;
+		}
+	}
+	if (n == 1)
+		rt_qfrom_to(R, a[0], b[0]);
+	else if (n >= 2)
+		rt_best_rotation(n, a, b, w, R);
+	else
+		rt_qident(R);
+}
+
+static int mirror_bone(int b)
+{
+	if (b >= RT_HB_LEFT_UPPER_LEG && b <= RT_HB_LEFT_TOES)
+		return b + 4;
+	if (b >= RT_HB_LEFT_SHOULDER && b <= RT_HB_LEFT_HAND)
+		return b + 4;
+	if (b >= RT_HB_FINGERS && b < RT_HB_FINGERS + 15)
+		return b + 15;
+	if (b == RT_HB_LEFT_EYE)
+		return RT_HB_RIGHT_EYE;
+	return -1;
+}
+
+/* Aim avatar joint i also at a surface point of the rig's target: joint t
+ * (or its End Site), avatar rest vector v. */
+static void add_seg(rt_avatar_rig *ar, int i, int t, int end, const double v[3])
+{
+	if (ar->nseg[i] >= RT_AV_SEG_MAX)
+		return;
+	int k = ar->nseg[i]++;
+	ar->seg_t[i][k] = t;
+	ar->seg_end[i][k] = (unsigned char)end;
+	rt_v3copy(ar->seg_v[i][k], v);
+}
 
 /* Nearest ancestor of source joint j mapped to a bone the avatar has. */
 static int mapped_ancestor(const rt_skeleton *s, const int *bone_of, int j)
@@ -713,6 +1024,28 @@ int rt_avatar_rig_build(const rt_avatar *a, const rt_skeleton *src, const rt_hum
 		}
 	}
 
+	/* centre and left/right segments */
+	for (int i = 0; i < as->njoints; i++) {
+		ar->seg_prim[i] = ar->seg_left[i] = ar->seg_right[i] = -1;
+		int pb = RT_HB_COUNT, lb = RT_HB_COUNT;
+		for (int k = 0; k < ar->nseg[i]; k++) {
+			int b = ar->bone_of[ar->seg_t[i][k]];
+			if (b >= RT_HB_SPINE && b <= RT_HB_HEAD && b < pb) {
+				pb = b;
+				ar->seg_prim[i] = k;
+			}
+			int mb = mirror_bone(b);
+			if (mb < 0 || b >= lb)
+				continue;
+			for (int q = 0; q < ar->nseg[i]; q++)
+				if (ar->bone_of[ar->seg_t[i][q]] == mb) {
+					lb = b;
+					ar->seg_left[i] = k;
+					ar->seg_right[i] = q;
+				}
+		}
+	}
+
 	/* rest alignment C: avatar rest directions onto the source's */
 	for (int i = 0; i < as->njoints; i++) {
 		int p = as->joints[i].parent;
@@ -726,7 +1059,7 @@ int rt_avatar_rig_build(const rt_avatar *a, const rt_skeleton *src, const rt_hum
 		if (j < 0)
 			continue;
 		double va[RT_AV_SEG_MAX][3], vs[RT_AV_SEG_MAX][3], w[RT_AV_SEG_MAX];
-		int n = 0;
+		int n = 0, pr = -1, lf = -1, rt = -1;
 		for (int k = 0; k < ar->nseg[i]; k++) {
 			double d[3];
 			rt_v3sub(d, S[ar->seg_t[i][k]], S[j]);
@@ -736,21 +1069,21 @@ int rt_avatar_rig_build(const rt_avatar *a, const rt_skeleton *src, const rt_hum
 			w[n] = rt_v3normalize(va[n]);
 			rt_v3copy(vs[n], d);
 			rt_v3normalize(vs[n]);
+			pr = k == ar->seg_prim[i] ? n : pr;
+			lf = k == ar->seg_left[i] ? n : lf;
+			rt = k == ar->seg_right[i] ? n : rt;
 			n++;
 		}
 		double R[4];
-		if (n == 1)
-			rt_qfrom_to(R, va[0], vs[0]);
-		else if (n >= 2)
-			rt_best_rotation(n, (const double(*)[3])va, (const double(*)[3])vs, w, R);
-		else
-			rt_qident(R);
+		fit_rotation(n, (const double(*)[3])va, (const double(*)[3])vs, w, pr, lf, rt, R);
 		rt_qmul(ar->C[i], R, Cp);
 		rt_qnormalize(ar->C[i]);
 	}
 
 	/* chain scales: each mapped joint's chain from its mapped ancestor */
-	double k[RT_MAX_JOINTS] = {0}, keff[RT_MAX_JOINTS];
+	double k[RT_MAX_JOINTS] = {0}, keff[RT_MAX_JOINTS], chainq[RT_MAX_JOINTS][4];
+	for (int u = 0; u < ns; u++)
+		rt_qident(chainq[u]);
 	int assigned[RT_MAX_JOINTS] = {0};
 	double sum_a = 0, sum_s = 0;
 	for (int d = 0; d < ns; d++) {
@@ -763,16 +1096,26 @@ int rt_avatar_rig_build(const rt_avatar *a, const rt_skeleton *src, const rt_hum
 		rt_v3sub(vs, S[d], S[m]);
 		const double LA = rt_v3norm(va), LS = rt_v3norm(vs);
 		double kk = 0; /* both zero-length: 0 (see above for the rest) */
+		double Q[4] = {1, 0, 0, 0};
 		if (LS > eps_s) {
 			kk = LA / LS;
 			sum_a += LA;
 			sum_s += LS;
+			/* the chain turned onto the avatar's direction: a no-op
+			 * where C aligned it (one child), the avatar's shape
+			 * where a joint branches (where its shoulders sit on its
+			 * chest, its hip joints on its hips) */
+			double ca[3];
+			rt_qrot(ca, ar->C[a->joint_of[bm]], va);
+			if (LA > eps_a)
+				rt_qfrom_to(Q, vs, ca);
 		}
 		for (int u = d; u != m && u >= 0; u = src->joints[u].parent) {
 			if (assigned[u])
 				continue;
 			assigned[u] = 1;
 			k[u] = kk;
+			rt_qcopy(chainq[u], Q);
 		}
 	}
 	ar->scale = sum_s > 0 ? sum_a / sum_s : 1;
@@ -789,6 +1132,7 @@ int rt_avatar_rig_build(const rt_avatar *a, const rt_skeleton *src, const rt_hum
 			ls += rt_v3dist(S[d], S[m]);
 		}
 		ar->leg_ratio = ls > eps_s ? la / ls : ar->scale;
+		ar->src_leg = ls / 2;
 	}
 	for (int u = 0; u < ns; u++) {
 		int p = src->joints[u].parent;
@@ -805,23 +1149,191 @@ int rt_avatar_rig_build(const rt_avatar *a, const rt_skeleton *src, const rt_hum
 	for (int u = 0; u < ns; u++) {
 		rt_joint *T = &ar->tgt.joints[u];
 		const rt_joint *J = &src->joints[u];
-		rt_v3scale(T->offset, J->offset, k[u]);
+		rt_qrot(T->offset, chainq[u], J->offset);
+		rt_v3scale(T->offset, T->offset, k[u]);
 		if (J->has_end)
 			rt_v3scale(T->end_offset, J->end_offset, keff[u]);
 	}
+
+	/* surface points */
+	ar->src = *src;
+	double top_s = 0, top_t = 0;
+	static const int surf_bone[RT_SURF_COUNT] = {RT_HB_HEAD, RT_HB_HEAD, RT_HB_LEFT_HAND,
+						     RT_HB_RIGHT_HAND};
+	for (int sk = 0; sk < RT_SURF_COUNT; sk++) {
+		const int b = surf_bone[sk];
+		const int j = hm->joint[b];
+		if (j < 0 || ar->bone_of[j] != b)
+			continue;
+		const int i = a->joint_of[b];
+		double vt[3], vs[3], d[3];
+		rt_v3sub(d, a->surf[sk], a->rest[b]);
+		rt_qrot(vt, ar->C[i], d);
+		const double lt = rt_v3norm(vt);
+		rt_joint *J = &ar->tgt.joints[j];
+		const rt_joint *Js = &src->joints[j];
+		if (sk == RT_SURF_HEAD_TOP) {
+			top_t = lt;
+			if (Js->has_end && rt_v3norm(Js->end_offset) > eps_s) {
+				/* the source's head End Site is its head top: the
+				 * avatar's is that far along it */
+				top_s = rt_v3norm(Js->end_offset);
+				rt_v3scale(J->end_offset, Js->end_offset, lt / top_s);
+				add_seg(ar, i, j, 1, d);
+				continue;
+			}
+			top_s = 0.25 * ar->src_leg;
+			rt_v3scale(vs, vt, lt > 0 ? top_s / lt : 0);
+		} else if (sk == RT_SURF_FACE) {
+			/* where the avatar's face is, relative to its head top */
+			rt_v3scale(vs, vt, top_t > 0 ? top_s / top_t : 0);
+		} else {
+			/* the farthest End Site past the hand (along the
+			 * forearm) is the source's hand tip: the hand's
+			 * subtree is scaled so that it reaches the avatar's */
+			int m = mapped_ancestor(src, ar->bone_of, j);
+			double dir[3];
+			rt_v3sub(dir, S[j], S[m >= 0 ? m : j]);
+			double fl = rt_v3normalize(dir), best = 0, bestlen = 0;
+			int in[RT_MAX_JOINTS] = {0};
+			for (int u = j; u < ns; u++) {
+				in[u] = u == j || (src->joints[u].parent >= 0 && in[src->joints[u].parent]);
+				if (!in[u] || !src->joints[u].has_end)
+					continue;
+				double e[3];
+				rt_v3add(e, S[u], src->joints[u].end_offset);
+				rt_v3sub(e, e, S[j]);
+				if (rt_v3dot(e, dir) > best) {
+					best = rt_v3dot(e, dir);
+					bestlen = rt_v3norm(e);
+					rt_v3copy(vs, e);
+				}
+			}
+			if (best > eps_s) {
+				double f = lt / bestlen;
+				for (int u = j + 1; u < ns; u++)
+					if (in[u])
+						rt_v3scale(ar->tgt.joints[u].offset, src->joints[u].offset, f);
+				for (int u = j; u < ns; u++)
+					if (in[u] && src->joints[u].has_end)
+						rt_v3scale(ar->tgt.joints[u].end_offset,
+							   src->joints[u].end_offset, f);
+				/* and a tip fixed to the hand where that End Site is
+				 * at rest: the avatar's hand is rigid, the source's
+				 * fingers may bend */
+				rt_v3scale(vt, vs, f);
+			} else {
+				rt_v3scale(vs, vt, lt > 0 ? 0.75 * fl / lt : 0);
+			}
+		}
+		if (ar->src.njoints >= RT_MAX_JOINTS)
+			return rt_err_set(err, RT_ERR_LIMIT, "%s: no room for the surface joints", a->path);
+		for (int w = 0; w < 2; w++) {
+			rt_skeleton *K = w ? &ar->tgt : &ar->src;
+			rt_joint *N = &K->joints[K->njoints];
+			memset(N, 0, sizeof *N);
+			snprintf(N->name, sizeof N->name, "%s", rt_surf_name(sk));
+			N->parent = j;
+			N->chan_base = K->nchannels;
+			rt_v3copy(N->offset, w ? vt : vs);
+			K->njoints++;
+		}
+		ar->map[ar->src.njoints - 1] = ar->src.njoints - 1;
+		ar->bone_of[ar->src.njoints - 1] = -1;
+		add_seg(ar, i, ar->src.njoints - 1, 0, d);
+	}
 	return 0;
+}
+
+/* The limbs: upper arm / upper leg bone b of avatar joint i, when it, the
+ * next bone and the end (hand, foot) are driven. */
+static int limb_of(const rt_avatar_rig *ar, const rt_avatar *a, int i, int *mid, int *tip)
+{
+	int b = a->bone_of[i];
+	if (b != RT_HB_LEFT_UPPER_ARM && b != RT_HB_RIGHT_UPPER_ARM && b != RT_HB_LEFT_UPPER_LEG &&
+	    b != RT_HB_RIGHT_UPPER_LEG)
+		return 0;
+	int m = a->joint_of[b + 1], t = a->joint_of[b + 2];
+	if (m < 0 || t < 0 || ar->tjoint[i] < 0 || ar->tjoint[m] < 0 || ar->tjoint[t] < 0 ||
+	    a->skel.joints[m].parent != i || a->skel.joints[t].parent != m)
+		return 0;
+	*mid = m;
+	*tip = t;
+	return 1;
+}
+
+/* The rig's target joint the override of avatar joint i aims at (its
+ * child in the limb). */
+static int ovr_t(const rt_avatar_rig *ar, const rt_avatar *a, int i)
+{
+	for (int k = i + 1; k < a->skel.njoints; k++)
+		if (a->skel.joints[k].parent == i && ar->tjoint[k] >= 0)
+			return ar->tjoint[k];
+	return -1;
+}
+
+/* Two-bone IK: an avatar limb whose root sits elsewhere than the rig's
+ * (the avatar's shoulders and hip joints are where its body has them) still
+ * puts its hand or foot where the solve put the rig's, the elbow or knee
+ * bent in the rig's plane: contacts are positions, and a hand that follows
+ * the rig's arm directions from another shoulder misses the face by the
+ * shoulders' offset (measured 0.2 m on the VRM 1.0 sample). Where the end
+ * is out of reach the limb points at it straight. */
+static void ik_limb(const rt_avatar_rig *ar, const rt_avatar *a, int i, const double (*pos)[3],
+		    const double (*PA)[3], double (*ovr)[3], unsigned char *has_ovr)
+{
+	int mi, ti;
+	if (!limb_of(ar, a, i, &mi, &ti))
+		return;
+	const double *R = PA[i];
+	const double *RT = pos[ar->tjoint[i]], *ET = pos[ar->tjoint[mi]], *H = pos[ar->tjoint[ti]];
+	double l1 = rt_v3norm(a->skel.joints[mi].offset), l2 = rt_v3norm(a->skel.joints[ti].offset);
+	double u[3], nt[3], ut[3], et[3];
+	rt_v3sub(u, H, R);
+	double d = rt_v3normalize(u);
+	/* the rig's bend: its elbow off its shoulder-hand line */
+	rt_v3sub(ut, H, RT);
+	rt_v3normalize(ut);
+	rt_v3sub(et, ET, RT);
+	rt_v3axpy(nt, et, -rt_v3dot(et, ut), ut);
+	double v[3];
+	rt_v3axpy(v, nt, -rt_v3dot(nt, u), u);
+	if (d <= 1e-9 || rt_v3normalize(v) <= 1e-9 * (l1 + l2))
+		return; /* no plane to bend in: the aims as they are */
+	double dc = fmin(fmax(d, fabs(l1 - l2) + 1e-9), l1 + l2);
+	double x = (l1 * l1 - l2 * l2 + dc * dc) / (2 * dc);
+	double h = sqrt(fmax(l1 * l1 - x * x, 0));
+	double E[3];
+	rt_v3axpy(E, R, x, u);
+	rt_v3axpy(E, E, h, v);
+	rt_v3sub(ovr[i], E, R);
+	has_ovr[i] = 1;
+	double tgt[3];
+	rt_v3axpy(tgt, R, d, u); /* = H */
+	rt_v3sub(ovr[mi], tgt, E);
+	has_ovr[mi] = 1;
 }
 
 void rt_avatar_pose(const rt_avatar_rig *ar, const rt_avatar *a, const double *tgt_frame,
 		    double *av_frame)
 {
-	double pos[RT_MAX_JOINTS][3], rot[RT_MAX_JOINTS][4], D[RT_MAX_JOINTS][4];
-	rt_skel_fk(&ar->tgt, tgt_frame, pos, rot, NULL);
+	double pos[RT_MAX_JOINTS][3], end[RT_MAX_JOINTS][3], rot[RT_MAX_JOINTS][4],
+		D[RT_MAX_JOINTS][4], PA[RT_MAX_JOINTS][3], ovr[RT_MAX_JOINTS][3];
+	unsigned char has_ovr[RT_MAX_JOINTS] = {0};
+	rt_skel_fk(&ar->tgt, tgt_frame, pos, rot, end);
 	const rt_skeleton *as = &a->skel;
 	for (int i = 0; i < as->njoints; i++) {
 		const rt_joint *J = &as->joints[i];
 		const int p = J->parent;
 		const int j = ar->tjoint[i];
+		if (p >= 0) {
+			double v[3];
+			rt_qrot(v, D[p], J->offset);
+			rt_v3add(PA[i], PA[p], v);
+		} else {
+			rt_v3copy(PA[i], j >= 0 ? pos[j] : J->offset);
+		}
+		ik_limb(ar, a, i, (const double(*)[3])pos, (const double(*)[3])PA, ovr, has_ovr);
 		if (j < 0) {
 			if (p >= 0)
 				rt_qcopy(D[i], D[p]);
@@ -832,25 +1344,27 @@ void rt_avatar_pose(const rt_avatar_rig *ar, const rt_avatar *a, const double *t
 			rt_qmul(base, rot[j], ar->C[i]);
 			rt_qnormalize(base);
 			double r[RT_AV_SEG_MAX][3], m[RT_AV_SEG_MAX][3], w[RT_AV_SEG_MAX];
-			int n = 0;
+			int n = 0, pr = -1, lf = -1, rt = -1;
 			for (int s = 0; s < ar->nseg[i]; s++) {
 				rt_qrot(r[n], base, ar->seg_v[i][s]);
-				rt_v3sub(m[n], pos[ar->seg_t[i][s]], pos[j]);
+				const int t = ar->seg_t[i][s];
+				if (has_ovr[i] && t == ovr_t(ar, a, i))
+					rt_v3copy(m[n], ovr[i]);
+				else
+					rt_v3sub(m[n], ar->seg_end[i][s] ? end[t] : pos[t], pos[j]);
 				double lr = rt_v3norm(r[n]), lm = rt_v3norm(m[n]);
 				if (lr <= 1e-9 || lm <= 1e-9 * lr)
 					continue;
 				w[n] = lr;
 				rt_v3scale(r[n], r[n], 1 / lr);
 				rt_v3scale(m[n], m[n], 1 / lm);
+				pr = s == ar->seg_prim[i] ? n : pr;
+				lf = s == ar->seg_left[i] ? n : lf;
+				rt = s == ar->seg_right[i] ? n : rt;
 				n++;
 			}
 			double R[4];
-			if (n == 1)
-				rt_qfrom_to(R, r[0], m[0]);
-			else if (n >= 2)
-				rt_best_rotation(n, (const double(*)[3])r, (const double(*)[3])m, w, R);
-			else
-				rt_qident(R);
+			fit_rotation(n, (const double(*)[3])r, (const double(*)[3])m, w, pr, lf, rt, R);
 			rt_qmul(D[i], R, base);
 			rt_qnormalize(D[i]);
 		}

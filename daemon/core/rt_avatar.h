@@ -92,6 +92,15 @@ int rt_humanoid_guess_names(int n, const char *const *names, const char *name,
 
 /* --------------------------------------------------------------- avatar */
 
+/* Surface points: the top of the head, the face (the front of the head,
+ * at the height its most forward vertex is), the hand tips (the farthest
+ * vertex of hand and fingers along the forearm). */
+enum { RT_SURF_HEAD_TOP = 0, RT_SURF_FACE, RT_SURF_LEFT_HAND_TIP, RT_SURF_RIGHT_HAND_TIP,
+       RT_SURF_COUNT };
+/* Joint names the surface points get on the rig's skeletons ("headTop",
+ * "face", "leftHandTip", "rightHandTip"). */
+const char *rt_surf_name(int k);
+
 typedef struct rt_avatar {
 	char path[256];
 	int vrm;		       /* 0: VRM 0.x, 1: VRM 1.0, -1: plain glTF */
@@ -102,6 +111,14 @@ typedef struct rt_avatar {
 	int bone_of[RT_MAX_JOINTS];    /* skel joint -> bone */
 	int joint_of[RT_HB_COUNT];     /* bone -> skel joint, -1 */
 	double height;		       /* rest height: feet to head top (m) */
+	/* Surface points at rest (m): what contacts need and a skeleton
+	 * does not know. From the mesh: the skinned vertices (skin JOINTS_0 /
+	 * WEIGHTS_0, or a rigid mesh's node) of the head and of each hand
+	 * with its fingers; where there are none, from the bones (surf_mesh
+	 * 0). */
+	double surf[RT_SURF_COUNT][3];
+	int surf_mesh[RT_SURF_COUNT]; /* 1: measured on the mesh */
+	int forward;		      /* +1: the avatar faces +Z, -1: -Z */
 } rt_avatar;
 
 /* Load the avatar of a .vrm / .glb / .gltf file. Errors (RT_ERR_PARSE,
@@ -132,6 +149,20 @@ typedef struct rt_avatar_rig {
 	 * its parent); chains beyond the last mapped joint (fingers, End
 	 * Sites) are scaled like the chain before them. */
 	rt_skeleton tgt;
+	/* The rig's source: the source skeleton with the avatar's surface
+	 * points (rt_avatar.surf) the source lacks appended as joints
+	 * without channels (so a source frame is read as it is). The
+	 * source's head End Site is its head top and the farthest End Site
+	 * past a hand its hand tip: on tgt they are moved out (the head End
+	 * Site, the hand's subtree scaled) to the avatar's head top and hand
+	 * tips. Where the source has none (Bandai's End Sites are all zero)
+	 * "headTop", "leftHandTip", "rightHandTip" joints are appended, with
+	 * human proportions on the source (head top 0.25 of the leg, hand
+	 * 0.75 of the forearm) and the avatar's points on tgt. "face" is
+	 * always appended under a driven head: on the source where the
+	 * avatar's face is relative to its head top. A hand that touches the
+	 * source's face is so asked to touch the avatar's. */
+	rt_skeleton src;
 	int map[RT_MAX_JOINTS];	      /* identity: the rig's target-to-source map */
 	int bone_of[RT_MAX_JOINTS];   /* source (= tgt) joint -> bone, -1 */
 	/* per avatar skeleton joint i */
@@ -140,15 +171,28 @@ typedef struct rt_avatar_rig {
 	int nseg[RT_MAX_JOINTS];
 	int seg_t[RT_MAX_JOINTS][RT_AV_SEG_MAX];       /* tgt joint a segment ends at */
 	double seg_v[RT_MAX_JOINTS][RT_AV_SEG_MAX][3]; /* its avatar rest vector */
+	unsigned char seg_end[RT_MAX_JOINTS][RT_AV_SEG_MAX]; /* 1: at seg_t's End Site
+								(a surface point) */
+	/* A joint with a centre child and a left/right pair (the hips: the
+	 * spine and the legs; the chest: the neck and the arms) is turned
+	 * so that the centre segment points exactly where it should and the
+	 * left-to-right line as close as it can: the avatar's hip joints may
+	 * sit above its hips where a human's sit below, and a best fit over
+	 * all three would tilt the torso (measured: 46 degrees on the VRM 1.0
+	 * sample). Segment indices, -1: none (then the best rotation over all
+	 * segments). */
+	int seg_prim[RT_MAX_JOINTS], seg_left[RT_MAX_JOINTS], seg_right[RT_MAX_JOINTS];
 	double scale;		      /* overall avatar / source size ratio */
 	/* avatar / source leg length (thigh + shin, both legs; independent
 	 * of either rest pose): what the root's trajectory is scaled by
 	 * (rt_rig.leg_ratio) */
 	double leg_ratio;
+	double src_leg; /* the source's leg (thigh + shin), its units */
 } rt_avatar_rig;
 
-/* Build the rig's target from avatar a, source skeleton src and the
- * humanoid map hm of src. Fails (RT_ERR_MISMATCH) when the mapped joints
+/* Build the rig's target and source from avatar a, source skeleton src
+ * and the humanoid map hm of src (build the rig with
+ * rt_rig_build(rig, &ar->src, &ar->tgt, ar->map, err)). Fails (RT_ERR_MISMATCH) when the mapped joints
  * do not hang from each other as the avatar's bones do. */
 int rt_avatar_rig_build(const rt_avatar *a, const rt_skeleton *src, const rt_humanoid_map *hm,
 			rt_avatar_rig *ar, rt_err *err);

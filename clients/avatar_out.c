@@ -49,6 +49,22 @@ void avatar_print_map(const avatar_target *av, const rt_skeleton *src, FILE *f)
 			: av->ar.bone_of[j] == b ? "driven"
 					      : "follows its parent (zero-length in the source)");
 	}
+	static const char *const sb[RT_SURF_COUNT] = {"head", "head", "leftHand", "rightHand"};
+	for (int k = 0; k < RT_SURF_COUNT; k++) {
+		fprintf(f, "surface %-12s avatar %.4f %.4f %.4f (%s)", rt_surf_name(k), a->surf[k][0],
+			a->surf[k][1], a->surf[k][2], a->surf_mesh[k] ? "mesh" : "bones");
+		int j = rt_skel_find(&av->ar.src, rt_surf_name(k));
+		if (j >= src->njoints) {
+			const rt_joint *J = &av->ar.src.joints[j];
+			fprintf(f, "; source: %s + %.5g %.5g %.5g\n", av->ar.src.joints[J->parent].name,
+				J->offset[0], J->offset[1], J->offset[2]);
+		} else {
+			int hj = av->hm.joint[rt_hb_find(sb[k])];
+			fprintf(f, "; source: %s\n",
+				hj < 0 ? "-" : k == RT_SURF_HEAD_TOP ? "its head End Site"
+								       : "its farthest End Site past the hand");
+		}
+	}
 	fprintf(f, "# source joints not mapped (carried by the bone chain they are on):");
 	int n = 0;
 	for (int j = 0; j < src->njoints; j++)

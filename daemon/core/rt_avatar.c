@@ -1245,13 +1245,14 @@ int rt_avatar_rig_build(const rt_avatar *a, const rt_skeleton *src, const rt_hum
 	return 0;
 }
 
-/* The limbs: upper arm / upper leg bone b of avatar joint i, when it, the
- * next bone and the end (hand, foot) are driven. */
+/* The arms: upper arm bone b of avatar joint i, when it, the lower arm
+ * and the hand are driven. (Legs keep the rig's directions: reaching for
+ * the rig's feet from the avatar's hip joints measured worse feet, 0.14 m
+ * against 0.08 m worst on CMU 131_01.) */
 static int limb_of(const rt_avatar_rig *ar, const rt_avatar *a, int i, int *mid, int *tip)
 {
 	int b = a->bone_of[i];
-	if (b != RT_HB_LEFT_UPPER_ARM && b != RT_HB_RIGHT_UPPER_ARM && b != RT_HB_LEFT_UPPER_LEG &&
-	    b != RT_HB_RIGHT_UPPER_LEG)
+	if (b != RT_HB_LEFT_UPPER_ARM && b != RT_HB_RIGHT_UPPER_ARM)
 		return 0;
 	int m = a->joint_of[b + 1], t = a->joint_of[b + 2];
 	if (m < 0 || t < 0 || ar->tjoint[i] < 0 || ar->tjoint[m] < 0 || ar->tjoint[t] < 0 ||
@@ -1272,13 +1273,13 @@ static int ovr_t(const rt_avatar_rig *ar, const rt_avatar *a, int i)
 	return -1;
 }
 
-/* Two-bone IK: an avatar limb whose root sits elsewhere than the rig's
- * (the avatar's shoulders and hip joints are where its body has them) still
- * puts its hand or foot where the solve put the rig's, the elbow or knee
- * bent in the rig's plane: contacts are positions, and a hand that follows
- * the rig's arm directions from another shoulder misses the face by the
- * shoulders' offset (measured 0.2 m on the VRM 1.0 sample). Where the end
- * is out of reach the limb points at it straight. */
+/* Two-bone IK: an avatar arm whose root sits elsewhere than the rig's
+ * (the avatar's shoulders are where its body has them) still puts its hand
+ * where the solve put the rig's, the elbow bent in the rig's plane:
+ * contacts are positions, and a hand that follows the rig's arm
+ * directions from another shoulder misses the face by the shoulders'
+ * offset (measured 0.2 m on the VRM 1.0 sample). Where the hand is out of
+ * reach the arm points at it straight. */
 static void ik_limb(const rt_avatar_rig *ar, const rt_avatar *a, int i, const double (*pos)[3],
 		    const double (*PA)[3], double (*ovr)[3], unsigned char *has_ovr)
 {
@@ -1298,8 +1299,10 @@ static void ik_limb(const rt_avatar_rig *ar, const rt_avatar *a, int i, const do
 	rt_v3axpy(nt, et, -rt_v3dot(et, ut), ut);
 	double v[3];
 	rt_v3axpy(v, nt, -rt_v3dot(nt, u), u);
-	if (d <= 1e-9 || rt_v3normalize(v) <= 1e-9 * (l1 + l2))
-		return; /* no plane to bend in: the aims as they are */
+	/* a nearly straight arm has no plane to bend in that would not flip
+	 * with noise: the aims as they are */
+	if (d <= 1e-9 || rt_v3norm(nt) < 0.1 * fmin(l1, l2) || rt_v3normalize(v) <= 0)
+		return;
 	double dc = fmin(fmax(d, fabs(l1 - l2) + 1e-9), l1 + l2);
 	double x = (l1 * l1 - l2 * l2 + dc * dc) / (2 * dc);
 	double h = sqrt(fmax(l1 * l1 - x * x, 0));

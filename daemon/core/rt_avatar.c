@@ -689,9 +689,24 @@ static int surfaces(const rt_gltf *g, rt_avatar *a, rt_err *err)
 		if (acc.n[1 + side] && acc.tip_d[side] > 0) {
 			rt_v3axpy(a->surf[k], a->rest[hb], acc.tip_d[side], dir);
 			a->surf_mesh[k] = 1;
-		} else {
-			rt_v3axpy(a->surf[k], a->rest[hb], 0.75 * fl, dir);
+			continue;
 		}
+		/* from the fingers (the farthest distal bone and as much again
+		 * as its own bone, the End Site the skeleton gives it), else
+		 * three quarters of the forearm */
+		double best = 0;
+		for (int f = 0; f < 15; f++) {
+			int fb = RT_HB_FINGERS + 15 * side + f;
+			int pb = f % 3 ? fb - 1 : hb;
+			if (a->node[fb] < 0 || a->node[pb] < 0)
+				continue;
+			double e[3], d[3];
+			rt_v3sub(d, a->rest[fb], a->rest[pb]);
+			rt_v3axpy(e, a->rest[fb], f % 3 == 2 ? 0.8 : 0, d);
+			rt_v3sub(e, e, a->rest[hb]);
+			best = fmax(best, rt_v3dot(e, dir));
+		}
+		rt_v3axpy(a->surf[k], a->rest[hb], best > 0 ? best : 0.75 * fl, dir);
 	}
 	return 0;
 }

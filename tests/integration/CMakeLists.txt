@@ -47,6 +47,13 @@ if(TARGET retarget-send AND TARGET retarget-sub AND TARGET retarget-tool)
             $<TARGET_FILE:retargetd> $<TARGET_FILE:retargetctl> $<TARGET_FILE:retarget-send>
             $<TARGET_FILE:retarget-sub> $<TARGET_FILE:rdt-tool> ${CMAKE_SOURCE_DIR}/tests/data)
   set_tests_properties(retargetd_dist_cli PROPERTIES TIMEOUT 180)
+  # an avatar target: served, and a bad one refused at start and on SIGHUP
+  add_test(NAME retargetd_avatar_cli
+    COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_avatar_daemon.sh
+            $<TARGET_FILE:retargetd> $<TARGET_FILE:retargetctl> $<TARGET_FILE:retarget-send>
+            $<TARGET_FILE:retarget-sub> $<TARGET_FILE:retarget-tool> $<TARGET_FILE:rdt-tool>
+            ${CMAKE_SOURCE_DIR}/tests/data)
+  set_tests_properties(retargetd_avatar_cli PROPERTIES TIMEOUT 180)
 endif()
 
 # No allocation per frame: the daemon under a malloc-counting LD_PRELOAD

@@ -730,11 +730,15 @@ static void test_surfaces(void **state)
 	const rt_joint *H = &a->skel.joints[a->joint_of[RT_HB_HEAD]];
 	assert_true(H->has_end && fabs(head[1] + H->end_offset[1] - a->surf[RT_SURF_HEAD_TOP][1]) < 1e-12);
 	free(a);
-	/* the VRM 1.0 sample has no body mesh: from the bones */
+	/* the VRM 1.0 sample has no body mesh: from the bones; the hand tip
+	 * past the middle finger's distal bone */
 	a = load_avatar(VRM1);
 	for (int k = 0; k < RT_SURF_COUNT; k++)
 		assert_int_equal(a->surf_mesh[k], 0);
 	assert_true(a->surf[RT_SURF_FACE][2] > a->rest[RT_HB_HEAD][2]); /* +Z */
+	int md = rt_hb_find("leftMiddleDistal");
+	assert_true(a->surf[RT_SURF_LEFT_HAND_TIP][0] > a->rest[md][0]);
+	assert_true(a->surf[RT_SURF_LEFT_HAND_TIP][0] < a->rest[md][0] + 0.05);
 	free(a);
 }
 
@@ -822,11 +826,11 @@ static void hand_to_face(int which)
 	}
 	print_message("%s: hand tip to face %.4f m (edm), %.4f m (rotation transfer)\n",
 		      which ? "VRM 1.0 sample" : "Godette", gap[0], gap[1]);
-	/* measured: VRM 1.0 sample 0.049 m against 0.244 m; Godette (hands
+	/* measured: VRM 1.0 sample 0.034 m against 0.219 m; Godette (hands
 	 * and head far from a human's) 0.137 m against 0.347 m. Not a
 	 * contact yet (README: the near-contact pairs the normalised
 	 * distances keep, hand to face, disagree with the avatar's hand
-	 * length) but a fifth and two fifths of rotation transfer's gap. */
+	 * length) but a sixth and two fifths of rotation transfer's gap. */
 	assert_true(gap[0] < (which ? 0.33 : 0.5) * gap[1]);
 	free(af);
 	free(hold->motion);

@@ -127,8 +127,8 @@ static void put32(FILE *f, uint32_t v)
 	fwrite(c, 1, 4, f);
 }
 
-/* VRMA is in VRM 1.0's frame (+Z forward); a VRM 0.x avatar faces -Z, so
- * its motion is turned half a turn about Y. */
+/* VRMA is in VRM 1.0's frame (+Z forward); an avatar facing -Z (VRM 0.x)
+ * has its motion turned half a turn about Y. */
 static void v_conv(int half, const double in[3], double out[3])
 {
 	out[0] = half ? -in[0] : in[0];
@@ -141,7 +141,7 @@ int avatar_write_vrma(const avatar_target *av, FILE *f, const double *motion, in
 {
 	const rt_skeleton *s = &av->a.skel;
 	const int nj = s->njoints, nc = s->nchannels;
-	const int half = av->a.vrm == 0;
+	const int half = av->a.forward < 0; /* VRM 0.x, or a glTF facing -Z */
 	bin b = {0};
 	int rc = 0;
 	/* layout: times, then per joint nf rotations, then hips translations */

@@ -4,7 +4,7 @@ add_library(rttool STATIC tool.c outfile.c)
 target_include_directories(rttool PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 
 # retarget: the offline BVH tool
-add_executable(retarget-tool retarget.c)
+add_executable(retarget-tool retarget.c avatar_out.c)
 set_target_properties(retarget-tool PROPERTIES OUTPUT_NAME retarget)
 target_link_libraries(retarget-tool PRIVATE rttool retarget)
 target_compile_definitions(retarget-tool PRIVATE RT_VERSION="${PROJECT_VERSION}")

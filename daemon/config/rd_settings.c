@@ -33,7 +33,11 @@ const rd_setting rd_settings[RD_S_COUNT_] = {
     [RD_S_CONTROL] = {"control", "control", 0, "PATH", RD_T_STRING, 1, 0, RD_DEFAULT_CONTROL,
                       F(control), "", "control socket for retargetctl", NULL},
     [RD_S_TARGET] = {NULL, "target", 't', "TGT.bvh", RD_T_CLI, 0, 0, NULL, 0, 0, GRP_PROFILE,
-                     "retarget onto TGT.bvh's HIERARCHY, joints by name", NULL},
+                     "retarget onto TGT.bvh's HIERARCHY, joints by name (or AVATAR.vrm/.glb/.gltf: "
+                     "its humanoid skeleton, VRM bone names, metres)",
+                     "retarget onto TGT.bvh's HIERARCHY, joints matched by name; or onto an\n"
+                     "avatar's (.vrm, .glb, .gltf) humanoid skeleton, joints named as its VRM\n"
+                     "bones (see\n.BR retargetd.conf (5))."},
     [RD_S_MAP] = {NULL, "map", 'm', "MAP", RD_T_CLI, 0, 0, NULL, 0, 0, GRP_PROFILE,
                   "joint-name map, one 'SOURCE TARGET' per line", NULL},
     [RD_S_SCALE] = {NULL, "scale", 's', "NAME=F", RD_T_CLI, 0, 0, NULL, 0, 0, GRP_PROFILE,

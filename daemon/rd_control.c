@@ -1,7 +1,11 @@
 /* retargetd: the control socket (a UNIX stream socket, for retargetctl).
  *
- * One request per connection: the client writes a command line ("status"
- * or "counters"), the daemon writes the answer and closes. Everything is
+ * One request per connection: the client writes a command line ("status",
+ * "counters" or "reload"), the daemon writes the answer and closes.
+ * "reload" re-reads the configuration as SIGHUP does and answers with the
+ * verdict: "ok: ..." or "error: WHY; configuration unchanged" (the unit's
+ * ExecReload= runs `retargetctl reload`, so `systemctl reload` fails when
+ * the new configuration is refused). Everything is
  * non-blocking and goes through the same event loop as the streams; a
  * report is built in one go (it is a snapshot) and written out as the
  * client reads it. A client that does not finish within 2 s is dropped, so
@@ -288,6 +292,21 @@ static rd_ctl *ctl_of(rd_daemon *d, int fd)
 	return NULL;
 }
 
+/* "reload": the verdict, one line */
+static char *reload_answer(rd_daemon *d)
+{
+	rt_err err;
+	char *out = malloc(RT_ERR_LEN + 64);
+	if (!out)
+		return NULL;
+	if (rd_daemon_reload(d, &err))
+		snprintf(out, RT_ERR_LEN + 64, "error: %s; configuration unchanged\n", err.msg);
+	else
+		snprintf(out, RT_ERR_LEN + 64, "ok: configuration reloaded (%d profiles)\n",
+			 d->profiles.n);
+	return out;
+}
+
 static void answer(rd_daemon *d, rd_ctl *c)
 {
 	char *nl = memchr(c->in, '\n', c->nin);
@@ -303,11 +322,13 @@ static void answer(rd_daemon *d, rd_ctl *c)
 		cmd[--l] = 0;
 	if (!strcmp(cmd, "status") || !strcmp(cmd, "counters"))
 		c->out = rd_status_text(d, cmd[0] == 'c');
+	else if (!strcmp(cmd, "reload"))
+		c->out = reload_answer(d);
 	else {
 		c->out = malloc(128);
 		if (c->out)
-			snprintf(c->out, 128, "error: unknown command '%.40s' (status, counters)\n",
-				 cmd);
+			snprintf(c->out, 128,
+				 "error: unknown command '%.40s' (status, counters, reload)\n", cmd);
 	}
 	if (!c->out) {
 		ctl_close(d, c);

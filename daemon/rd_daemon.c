@@ -8,7 +8,9 @@
  *               enumerated and the ones present opened (rd_device.c), just before the
  *               loop runs
  *   STATUS=     streams, subscribers, drops; every RD_STATUS_MS
- *   RELOADING=1 / READY=1 around a SIGHUP reload
+ *   RELOADING=1 / READY=1 around a reload (SIGHUP or retargetctl reload,
+ *               which the unit's ExecReload= runs); a refused reload stays
+ *               in STATUS= until one succeeds
  *   STOPPING=1  on SIGTERM / SIGINT
  *   WATCHDOG=1  when WatchdogSec= is set: a timerfd at half the interval in
  *               the one loop that also solves, so a solve that never ends
@@ -44,15 +46,18 @@ static void notify_status(rd_daemon *d, const char *extra)
 		if (d->streams && d->streams[i])
 			for (int r = 0; r < RD_DROP_COUNT_; r++)
 				drops += d->streams[i]->drops[r];
-	sd_notifyf(0, "%sSTATUS=%d streams, %d subscribers, %llu dropped; UDP %s", extra ? extra : "",
-		   d->nstreams, d->nsubs, (unsigned long long)drops, d->listen_name);
+	sd_notifyf(0, "%sSTATUS=%d streams, %d subscribers, %llu dropped; UDP %s%s%.300s%s",
+		   extra ? extra : "", d->nstreams, d->nsubs, (unsigned long long)drops, d->listen_name,
+		   d->reload_refused ? "; RELOAD REFUSED: " : "",
+		   d->reload_refused ? d->reload_err.msg : "",
+		   d->reload_refused ? " (running the previous configuration)" : "");
 }
 
 static void on_signal(void *ctx, int signo)
 {
 	rd_daemon *d = ctx;
 	if (signo == SIGHUP) {
-		rd_daemon_reload(d);
+		rd_daemon_reload(d, NULL);
 		return;
 	}
 	rd_log(RD_LOG_NOTICE, "%s: stopping", signo == SIGTERM ? "SIGTERM" : "SIGINT");
@@ -245,10 +250,13 @@ void rd_daemon_free(rd_daemon *d)
 	rd_profiles_free(&d->profiles);
 }
 
-static void reload(rd_daemon *d);
+static int reload(rd_daemon *d, rt_err *err);
 
-void rd_daemon_reload(rd_daemon *d)
+int rd_daemon_reload(rd_daemon *d, rt_err *err)
 {
+	rt_err e;
+	if (!err)
+		err = &e;
 	if (d->notify) {
 		struct timespec ts;
 		clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -256,45 +264,46 @@ void rd_daemon_reload(rd_daemon *d)
 			   (unsigned long long)ts.tv_sec * 1000000ull +
 				   (unsigned long long)ts.tv_nsec / 1000ull);
 	}
-	reload(d);
+	int rc = reload(d, err);
+	d->reload_refused = rc != 0;
+	if (rc) {
+		rd_log(RD_LOG_ERR, "reload: %s; configuration unchanged", err->msg);
+		d->reload_err = *err;
+	}
 	if (d->notify)
 		notify_status(d, "READY=1\n");
+	return rc;
 }
 
-static void reload(rd_daemon *d)
+static int reload(rd_daemon *d, rt_err *err)
 {
-	rt_err err;
 	rd_config *nc = malloc(sizeof *nc);
-	if (!nc) {
-		rd_log(RD_LOG_ERR, "SIGHUP: out of memory, configuration unchanged");
-		return;
-	}
+	if (!nc)
+		return rt_err_set(err, RT_ERR_NOMEM, "out of memory");
 	rd_profiles np;
 	rd_devspecs ds;
-	if (rd_config_build(nc, &d->cli, &err) || rd_profiles_load(&np, nc, &err)) {
-		rd_log(RD_LOG_ERR, "SIGHUP: %s; configuration unchanged", err.msg);
+	if (rd_config_build(nc, &d->cli, err) || rd_profiles_load(&np, nc, err)) {
 		free(nc);
-		return;
+		return RT_ERR_PARSE;
 	}
-	if (rd_devices_prepare(&ds, &nc->devices, &err)) {
-		rd_log(RD_LOG_ERR, "SIGHUP: %s; configuration unchanged", err.msg);
+	if (rd_devices_prepare(&ds, &nc->devices, err)) {
 		rd_profiles_free(&np);
 		free(nc);
-		return;
+		return RT_ERR_PARSE;
 	}
 	if (strcmp(nc->listen, d->cfg.listen) || strcmp(nc->control, d->cfg.control))
 		rd_log(RD_LOG_WARNING,
-		       "SIGHUP: listen and control take effect at the next start (still %s, %s)",
+		       "reload: listen and control take effect at the next start (still %s, %s)",
 		       d->cfg.listen, d->cfg.control);
 	if (nc->max_streams != d->cfg.max_streams)
-		rd_log(RD_LOG_WARNING, "SIGHUP: max_streams takes effect at the next start (still %d)",
+		rd_log(RD_LOG_WARNING, "reload: max_streams takes effect at the next start (still %d)",
 		       d->max_streams);
 	snprintf(nc->listen, sizeof nc->listen, "%s", d->cfg.listen);
 	snprintf(nc->control, sizeof nc->control, "%s", d->cfg.control);
 	nc->max_streams = d->cfg.max_streams;
 	if (strcmp(nc->cpu_affinity, d->cfg.cpu_affinity) || nc->sched_fifo != d->cfg.sched_fifo ||
 	    nc->mlockall != d->cfg.mlockall)
-		rd_log(RD_LOG_WARNING, "SIGHUP: cpu_affinity, sched_fifo and mlockall take effect at "
+		rd_log(RD_LOG_WARNING, "reload: cpu_affinity, sched_fifo and mlockall take effect at "
 				       "the next start");
 	snprintf(nc->cpu_affinity, sizeof nc->cpu_affinity, "%s", d->cfg.cpu_affinity);
 	nc->sched_fifo = d->cfg.sched_fifo;
@@ -307,12 +316,45 @@ static void reload(rd_daemon *d)
 	d->loop.spin_ns = (int64_t)d->cfg.busy_poll_us * 1000;
 	rd_subs_resize(d);
 	d->reloads++;
-	rd_log(RD_LOG_NOTICE, "SIGHUP: configuration reloaded (%d profiles)", d->profiles.n);
+	rd_log(RD_LOG_NOTICE, "reload: configuration reloaded (%d profiles)", d->profiles.n);
 	rd_streams_reprofile(d);
 	rd_devices_apply(&d->devices, &ds);
+	return 0;
 }
 
 /* ------------------------------------------------------ real-time knobs */
+
+/* The CPUs of want that this process may not run on (they do not exist,
+ * are offline, or are outside the affinity it was started with), listed
+ * in out as "2,5"; and the ones it may use, as "0-1". Returns how many of
+ * want are missing. */
+static int cpus_missing(const cpu_set_t *want, char *out, size_t n, char *have, size_t hn)
+{
+	cpu_set_t ok;
+	if (sched_getaffinity(0, sizeof ok, &ok))
+		CPU_ZERO(&ok);
+	int missing = 0;
+	size_t o = 0, h = 0;
+	out[0] = have[0] = 0;
+	for (int c = 0; c < CPU_SETSIZE; c++) {
+		if (CPU_ISSET(c, want) && !CPU_ISSET(c, &ok)) {
+			int w = snprintf(out + o, n - o, "%s%d", missing ? "," : "", c);
+			if (w > 0 && (size_t)w < n - o)
+				o += (size_t)w;
+			missing++;
+		}
+		if (CPU_ISSET(c, &ok) && (c == 0 || !CPU_ISSET(c - 1, &ok))) {
+			int e = c;
+			while (e + 1 < CPU_SETSIZE && CPU_ISSET(e + 1, &ok))
+				e++;
+			int w = e > c ? snprintf(have + h, hn - h, "%s%d-%d", h ? "," : "", c, e)
+				      : snprintf(have + h, hn - h, "%s%d", h ? "," : "", c);
+			if (w > 0 && (size_t)w < hn - h)
+				h += (size_t)w;
+		}
+	}
+	return missing;
+}
 
 int rd_daemon_realtime(rd_daemon *d)
 {
@@ -325,11 +367,30 @@ int rd_daemon_realtime(rd_daemon *d)
 	int failed = 0;
 	if (rt->cpus) {
 		cpu_set_t set;
+		char miss[128], have[128];
+		int nmiss = 0;
 		errno = 0;
-		if (rd_parse_cpus(rt->cpus, &set) || sched_setaffinity(0, sizeof set, &set)) {
+		if (rd_parse_cpus(rt->cpus, &set)) {
+			rd_log(RD_LOG_WARNING, "cpu affinity %s: not a CPU list; running on any CPU",
+			       rt->cpus);
+			failed++;
+		} else if ((nmiss = cpus_missing(&set, miss, sizeof miss, have, sizeof have)) ==
+			   CPU_COUNT(&set)) {
+			rd_log(RD_LOG_WARNING,
+			       "cpu affinity %s: no such CPU here (CPUs this daemon may use: %s; "
+			       "see /sys/devices/system/cpu/online); running on any CPU",
+			       rt->cpus, have[0] ? have : "unknown");
+			failed++;
+		} else if (sched_setaffinity(0, sizeof set, &set)) {
 			rd_log(RD_LOG_WARNING, "cpu affinity %s: could not pin the daemon: %s; running "
 					       "on any CPU",
-			       rt->cpus, errno ? strerror(errno) : "bad CPU list");
+			       rt->cpus, strerror(errno));
+			failed++;
+		} else if (nmiss) {
+			rd_log(RD_LOG_WARNING,
+			       "cpu affinity %s: CPU %s not here (CPUs this daemon may use: %s); "
+			       "pinned to the others",
+			       rt->cpus, miss, have);
 			failed++;
 		} else {
 			rd_log(RD_LOG_INFO, "pinned to CPUs %s", rt->cpus);

@@ -246,6 +246,8 @@ typedef struct rd_daemon {
 	uint64_t wd_usec;	 /* WatchdogSec as sd_watchdog_enabled gave it */
 	uint64_t wd_pings;
 	int64_t status_ns;	 /* last STATUS= */
+	int reload_refused;	 /* the last reload was refused: STATUS= says why */
+	rt_err reload_err;
 
 	int max_streams; /* fixed at start: sized arrays depend on it */
 	rd_stream **streams;
@@ -298,8 +300,11 @@ typedef struct rd_daemon {
 int rd_daemon_init(rd_daemon *d, const rd_cli *cli, rt_err *err);
 int rd_daemon_run(rd_daemon *d);
 void rd_daemon_free(rd_daemon *d);
-/* Re-read the config file and apply it (SIGHUP). */
-void rd_daemon_reload(rd_daemon *d);
+/* Re-read the config file and apply it (SIGHUP, retargetctl reload).
+ * Returns 0, or non-zero with err saying why the new configuration was
+ * refused (the old one is kept; STATUS= says so until a reload succeeds).
+ * err may be NULL. */
+int rd_daemon_reload(rd_daemon *d, rt_err *err);
 /* Apply the real-time knobs of the configuration (cpu_affinity,
  * sched_fifo, mlockall; all off by default); returns the number that could
  * not be had, each logged: the daemon runs on without them. */

@@ -60,8 +60,8 @@ check "[ $rc -eq 2 ]" "--map without --target: exit 2"
 "$rd" --target "$tmp/none.bvh" --control "$tmp/c1" --config /dev/null 2> "$tmp/err"; rc=$?
 check "[ $rc -eq 2 ] && grep -q none.bvh $tmp/err" "a missing --target: exit 2"
 "$ctl" --help | grep -q status; check "[ $? -eq 0 ]" "retargetctl --help"
-"$ctl" --control "$tmp/none" status 2> /dev/null; rc=$?
-check "[ $rc -eq 1 ]" "retargetctl without a daemon: exit 1"
+"$ctl" --control "$tmp/none" status 2> "$tmp/err"; rc=$?
+check "[ $rc -eq 1 ] && grep -q 'is it running' $tmp/err" "retargetctl without a daemon: exit 1, is it running?"
 example=$data/../../systemd/retargetd.conf.example
 # the example as shipped, and with its self-contained examples enabled
 sed -e 's/^#\(\[profile default\]\)/\1/' -e 's/^#\(scale = \*ForeArm\)/\1/' \
@@ -251,6 +251,25 @@ check "[ $rc -eq 0 ]" "a subscriber that never echoes gets one small Cookie per 
 # ------------------------------------------------------------- signals
 kill -HUP "$dpid"; sleep 0.3
 check "[ $(counter reloads) -eq 1 ]" "SIGHUP re-reads the config"
+# retargetctl reload (the unit's ExecReload=): the daemon's verdict
+"$ctl" --control "$tmp/control" reload > "$tmp/out" 2>&1; rc=$?
+check "[ $rc -eq 0 ] && grep -q '^ok: configuration reloaded' $tmp/out && [ $(counter reloads) -eq 2 ]" \
+  "retargetctl reload: exit 0, ok"
+printf '[daemon]\nbudget_ms = banana\n' > "$tmp/empty.conf"
+"$ctl" --control "$tmp/control" reload > "$tmp/out" 2> "$tmp/err"; rc=$?
+check "[ $rc -eq 3 ] && grep -q 'empty.conf:2: \[daemon\] budget_ms' $tmp/err && [ ! -s $tmp/out ] && [ $(counter reloads) -eq 2 ]" \
+  "retargetctl reload of a bad config: exit 3, the file and line on stderr, the old config kept"
+"$ctl" --control "$tmp/control" status | grep -q '^budget 5.00 ms'
+check "[ $? -eq 0 ]" "after the refused reload: the old budget still in effect"
+: > "$tmp/empty.conf"
+"$ctl" --control "$tmp/control" reload > /dev/null; rc=$?
+check "[ $rc -eq 0 ] && [ $(counter reloads) -eq 3 ]" "retargetctl reload after the fix: exit 0"
+# someone the socket does not let in: a message naming it and the group
+if [ "$(id -u)" -eq 0 ] && command -v setpriv > /dev/null; then
+  setpriv --reuid 65534 --regid 65534 --clear-groups "$ctl" --control "$tmp/control" status 2> "$tmp/err"; rc=$?
+  check "[ $rc -eq 1 ] && grep -q '$tmp/control: permission denied' $tmp/err && grep -q \"group 'retargetd'\" $tmp/err" \
+    "retargetctl as a user who may not connect: exit 1, permission denied, names group retargetd"
+fi
 stop_daemon
 
 if [ $fails -gt 0 ]; then

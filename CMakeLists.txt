@@ -102,8 +102,8 @@ set(CPACK_DEBIAN_PACKAGE_PRIORITY optional)
 # libhidapi-hidraw0, libusb-1.0-0, libudev1: the sensor devices (rd_device.c)
 set(CPACK_DEBIAN_PACKAGE_DEPENDS
   "libc6 (>= 2.34), libprotobuf-c1 (>= 1.0.1), libinih1 (>= 53), libsystemd0 (>= 246), libhidapi-hidraw0 (>= 0.10), libusb-1.0-0 (>= 2:1.0.21), libudev1 (>= 183)")
-# procps: /bin/kill for the unit's ExecReload (minbase Debian lacks it)
-set(CPACK_DEBIAN_PACKAGE_RECOMMENDS "systemd, udev, procps")
+# the units' ExecReload= is retargetctl (in the package): no procps needed
+set(CPACK_DEBIAN_PACKAGE_RECOMMENDS "systemd, udev")
 set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA
   "${PROJECT_SOURCE_DIR}/systemd/debian/postinst;${PROJECT_SOURCE_DIR}/systemd/debian/prerm;${PROJECT_SOURCE_DIR}/systemd/debian/postrm;${PROJECT_SOURCE_DIR}/systemd/debian/conffiles;${PROJECT_SOURCE_DIR}/systemd/debian/triggers")
 set(CPACK_DEBIAN_PACKAGE_CONTROL_STRICT_PERMISSION ON)

@@ -33,6 +33,10 @@ echo "$dep" | grep -q libsystemd0 && ok "Depends: $dep"
 dpkg-deb -e "$deb" "$tmp/ctl"
 grep -q systemd-sysusers "$tmp/ctl/postinst" && grep -q 'udevadm control --reload' "$tmp/ctl/postinst" &&
   ok "postinst: systemd-sysusers, udevadm control --reload" || bad "postinst"
+# units enabled the Debian way (also in a chroot), started with policy-rc.d honoured
+grep -q 'deb-systemd-helper enable' "$tmp/ctl/postinst" && grep -q 'deb-systemd-invoke' "$tmp/ctl/postinst" &&
+  grep -q 'deb-systemd-helper purge' "$tmp/ctl/postrm" &&
+  ok "postinst/postrm: deb-systemd-helper enable/purge, deb-systemd-invoke" || bad "postinst: no deb-systemd-helper"
 [ -x "$tmp/ctl/postrm" ] && [ -x "$tmp/ctl/prerm" ] && ok "prerm, postrm" || bad "prerm/postrm missing"
 grep -qx /etc/retargetd/retargetd.conf "$tmp/ctl/conffiles" && ok "conffile /etc/retargetd/retargetd.conf" || bad "conffiles"
 for s in postinst prerm postrm; do sh -n "$tmp/ctl/$s" || bad "$s: syntax"; done

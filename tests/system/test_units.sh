@@ -3,9 +3,9 @@
 # retargetd.socket, the exposure score of `systemd-analyze security
 # --offline=true` (must be <= 2.0), the settings issue 6 asks for, the
 # sysusers.d file through systemd-sysusers --root, and the udev rule.
-# usage: test_units.sh SYSTEMD_DIR RETARGETD
+# usage: test_units.sh SYSTEMD_DIR RETARGETD RETARGETCTL
 set -u
-SD=$(readlink -f "$1") RD=$(readlink -f "$2")
+SD=$(readlink -f "$1") RD=$(readlink -f "$2") CTL=$(readlink -f "$3")
 command -v systemd-analyze >/dev/null 2>&1 || { echo "skip: no systemd-analyze"; exit 77; }
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
@@ -13,8 +13,8 @@ fail=0
 ok() { echo "ok   $1"; }
 bad() { echo "FAIL $1"; fail=1; }
 
-# verify: ExecStart must exist, so point it at the build
-sed "s|/usr/sbin/retargetd|$RD|" "$SD/retargetd.service" >"$tmp/retargetd.service"
+# verify: ExecStart and ExecReload must exist, so point them at the build
+sed "s|/usr/sbin/retargetd|$RD|; s|/usr/bin/retargetctl|$CTL|" "$SD/retargetd.service" >"$tmp/retargetd.service"
 cp "$SD/retargetd.socket" "$tmp/"
 if systemd-analyze verify --man=no "$tmp/retargetd.service" "$tmp/retargetd.socket" >"$tmp/verify" 2>&1 &&
    ! [ -s "$tmp/verify" ]; then
@@ -31,7 +31,11 @@ else
   bad "exposure '$score' (want <= 2.0)"; cat "$tmp/sec"
 fi
 
-for kv in Type=notify WatchdogSec= DynamicUser=yes SupplementaryGroups=retargetd \
+# the user is not named after the group (issue 11: 217/USER), the group is
+# the one of sysusers.d and the udev rule; exit 2 (bad configuration) is
+# not retried; systemctl reload waits for the daemon's verdict
+for kv in Type=notify WatchdogSec= DynamicUser=yes User=_retargetd Group=retargetd \
+          RestartPreventExitStatus=2 'ExecReload=/usr/bin/retargetctl reload' \
           ConfigurationDirectory=retargetd RuntimeDirectory=retargetd StateDirectory=retargetd \
           ProtectSystem=strict ProtectHome=yes PrivateTmp=yes NoNewPrivileges=yes \
           'RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6 AF_NETLINK' DevicePolicy=closed \
@@ -40,6 +44,8 @@ for kv in Type=notify WatchdogSec= DynamicUser=yes SupplementaryGroups=retargetd
   grep -qx "$kv.*" "$SD/retargetd.service" || bad "retargetd.service lacks $kv"
 done
 grep -qx 'ListenDatagram=127.0.0.1:7650' "$SD/retargetd.socket" && ok "socket: ListenDatagram=127.0.0.1:7650" || bad "socket: no ListenDatagram=127.0.0.1:7650"
+grep -qx 'FlushPending=yes' "$SD/retargetd.socket" && ok "socket: FlushPending=yes" || bad "socket: no FlushPending=yes"
+grep -q '^SupplementaryGroups=' "$SD/retargetd.service" && bad "SupplementaryGroups= is back (Group=retargetd is the group)"
 
 # sysusers: the group is created in a scratch root
 if command -v systemd-sysusers >/dev/null 2>&1; then

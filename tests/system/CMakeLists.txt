@@ -21,7 +21,7 @@ set_tests_properties(system_socket_activation PROPERTIES TIMEOUT 60 SKIP_RETURN_
 
 add_test(NAME system_units
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_units.sh ${PROJECT_SOURCE_DIR}/systemd
-          $<TARGET_FILE:retargetd>)
+          $<TARGET_FILE:retargetd> $<TARGET_FILE:retargetctl>)
 set_tests_properties(system_units PROPERTIES TIMEOUT 60 SKIP_RETURN_CODE 77)
 
 add_test(NAME system_deb
@@ -39,4 +39,14 @@ if(NOT RT_SANITIZE)
   add_test(NAME system_deb_apt
     COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_deb_apt.sh ${CMAKE_BINARY_DIR} ${CMAKE_INSTALL_PREFIX})
   set_tests_properties(system_deb_apt PROPERTIES TIMEOUT 900 SKIP_RETURN_CODE 77)
+endif()
+
+# The package under a real systemd: a cached Debian 12 root booted with
+# systemd-nspawn, the .deb installed with apt, the service driven through
+# systemctl (test_boot.sh lists the checks). Release builds only, as above.
+if(NOT RT_SANITIZE)
+  add_test(NAME system_boot
+    COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_boot.sh ${CMAKE_BINARY_DIR} ${CMAKE_INSTALL_PREFIX}
+            ${PROJECT_SOURCE_DIR})
+  set_tests_properties(system_boot PROPERTIES TIMEOUT 1000 SKIP_RETURN_CODE 77)
 endif()

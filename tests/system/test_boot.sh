@@ -76,20 +76,30 @@ cleanup() {
 	rmdir "/run/systemd/nspawn/propagate/$name" 2>/dev/null
 	# never rm -rf into a mount that is still there
 	if awk -v t="$tmp/" 'index($2, t) == 1 { found = 1 } END { exit !found }' /proc/self/mounts; then
-		echo "warning: left $tmp: still mounted"
+		echo "warning: left $tmp: still mounted" >&3
 	else
 		rm -rf "$tmp"
 	fi
 }
+# the traps write to fd 3, this script's stdout: a trap may run inside a
+# function whose output is redirected to a log
+exec 3>&1
 trap cleanup EXIT
-trap 'echo "FAIL interrupted"; exit 1' INT
-trap 'echo "FAIL hard timeout: the whole test took more than ${LIMIT} s"; echo "$pass passed, $((nfail + 1)) failed"; exit 1' TERM
-# the hard limit: a sleeper that sends this script SIGTERM (and goes with its sleep)
+trap 'echo "FAIL interrupted" >&3; exit 1' INT
+trap 'echo "FAIL hard timeout: the whole test took more than ${LIMIT} s" >&3; echo "$pass passed, $((nfail + 1)) failed" >&3; exit 1' TERM
+# the hard limit: a sleeper that sends this script SIGTERM, and the command
+# it waits for too (this script's children: timeout, nspawn), so that the
+# trap runs now and not when that command ends
 (
 	trap 'kill "$s" 2>/dev/null; exit 0' TERM
 	sleep "$LIMIT" &
 	s=$!
-	wait "$s" && kill -TERM $$
+	wait "$s" || exit 0
+	kill -TERM $$
+	for p in /proc/[0-9]*; do
+		[ "${p#/proc/}" != "$BASHPID" ] && [ "$(awk '/^PPid:/ { print $2 }' "$p/status" 2>/dev/null)" = $$ ] &&
+			kill -TERM "${p#/proc/}"
+	done
 ) 2>/dev/null &
 watchdog=$!
 
@@ -283,6 +293,20 @@ else
 	bad "retargetctl as bob: exit $rc: $out"
 fi
 
+# an upgrade (the same package again): postinst restarts it, still enabled
+if in_c -t 300 apt-get install -y -q --reinstall "/var/tmp/rd/$(basename "$deb")" >"$tmp/apt2.log" 2>&1; then
+	newpid() { local m; m=$(prop retargetd MainPID); [ "$m" != "$main" ] && [ "$m" != 0 ] && running; }
+	en=$(in_c systemctl is-enabled retargetd.service retargetd.socket 2>&1 | tr '\n' ' ')
+	if wait_for 60 newpid && [ "$en" = "enabled enabled " ]; then
+		ok "reinstall (as an upgrade): restarted (pid $main -> $(prop retargetd MainPID)), still enabled"
+	else
+		bad "reinstall: pid $main -> $(prop retargetd MainPID), $(prop retargetd ActiveState), enabled: $en"
+	fi
+	main=$(prop retargetd MainPID)
+else
+	tail -20 "$tmp/apt2.log"; bad "apt-get install --reinstall"
+fi
+
 # ------------------------------------------------------ a take, both ways
 counter() { in_c retargetctl counters | awk -v k="$1" '$1 == k { print $2 }'; }
 is_counter() { [ "$(counter "$1")" = "$2" ]; }
@@ -377,8 +401,8 @@ else
 	bad "STATUS= does not show the refused reload: $(prop retargetd StatusText)"
 fi
 in_c systemctl status --no-pager -l retargetd >"$tmp/status.txt" 2>&1
-check "systemctl status shows the refusal (Status: and retargetctl's error)" \
-	grep -q 'RELOAD REFUSED' "$tmp/status.txt"
+check "systemctl status shows the refusal (Status: and retargetctl's error in the log lines)" \
+	grep -q 'Status: ".*RELOAD REFUSED' "$tmp/status.txt" && grep -q 'retargetctl\[[0-9]*\]: error: /etc/retargetd/retargetd.conf:2' "$tmp/status.txt"
 printf '[daemon]\nbudget_ms = 6\n' >"$conf"
 if in_c systemctl reload retargetd >/dev/null 2>&1 && wait_for 10 status_ok &&
 	in_c retargetctl status | grep -q '^budget 6.00 ms'; then

@@ -23,8 +23,9 @@
 # ${XDG_CACHE_HOME:-/var/cache}/retargetd-tests), one directory per key
 # (CACHE_VERSION and the package list; bump CACHE_VERSION or delete the
 # directory to refresh it). Each run boots an overlay of it, so the cache is
-# never changed. Building it fetches ~100 MB of Debian packages (1-5 min);
-# a warm run takes a couple of minutes.
+# never changed. Building it fetches ~100 MB of Debian packages (133 s
+# here); a warm run took 102 s alone on 2 loaded cores, 150-210 s beside
+# other tests and builds.
 #
 # Exit status: 0 all checks passed, 1 a check failed, 77 skipped: not root,
 # a tool missing (scripts/install-deps --tests installs systemd-container

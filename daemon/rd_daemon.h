@@ -20,8 +20,11 @@
 int rd_daemon_init(rd_daemon *d, const rd_cli *cli, rt_err *err);
 int rd_daemon_run(rd_daemon *d);
 void rd_daemon_free(rd_daemon *d);
-/* Re-read the config file and apply it (SIGHUP). */
-void rd_daemon_reload(rd_daemon *d);
+/* Re-read the config file and apply it (SIGHUP, retargetctl reload).
+ * Returns 0, or non-zero with err saying why the new configuration was
+ * refused (the old one is kept; STATUS= says so until a reload succeeds).
+ * err may be NULL. */
+int rd_daemon_reload(rd_daemon *d, rt_err *err);
 /* Apply the real-time knobs of the configuration (cpu_affinity,
  * sched_fifo, mlockall; all off by default); returns the number that could
  * not be had, each logged: the daemon runs on without them. */

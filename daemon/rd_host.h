@@ -82,6 +82,11 @@ typedef struct rd_daemon {
 	uint64_t wd_usec; /* WatchdogSec as sd_watchdog_enabled gave it */
 	uint64_t wd_pings;
 	int64_t status_ns; /* last STATUS= */
+	int reload_refused; /* the last reload was refused: STATUS= says why */
+	rt_err reload_err;
+	/* rd_daemon_reload, for the control socket's "reload" (set by
+	 * rd_daemon_init, so control/ need not include rd_daemon.h) */
+	int (*reload)(struct rd_daemon *d, rt_err *err);
 
 	/* the streams (rd_stream.c) */
 	int max_streams; /* fixed at start: sized arrays depend on it */

@@ -36,7 +36,9 @@ static const char usage_tail[] =
 	"retargetd.socket replaces --listen) when run by systemd.\n"
 	"\n"
 	"Signals: SIGTERM / SIGINT stop; SIGHUP re-reads the config (streams whose\n"
-	"profile did not change keep running untouched).\n"
+	"profile did not change keep running untouched; a config that does not hold\n"
+	"together is refused and the old one kept). retargetctl reload does the same\n"
+	"and returns the verdict.\n"
 	"Environment: RETARGETD_ISA=scalar|avx2|avx512 caps the solver's kernels\n"
 	"(default: the best this CPU has; the portable one solves to the same result).\n"
 	"Exit status: 0 stopped by a signal, 2 bad options or configuration, 1 failure.\n";

@@ -94,9 +94,13 @@ const rd_setting rd_settings[RD_S_COUNT_] = {
                            NULL},
     [RD_S_CPU_AFFINITY] = {"cpu_affinity", "cpu-affinity", 0, "LIST", RD_T_CPUS, 0, 0, "",
                            F(cpu_affinity), GRP_RT,
-                           "pin the daemon to these CPUs (e.g. 2 or 0,2-3; empty: any)",
-                           "pin the daemon to these CPUs (\"2\", \"0,2\\-3\"; empty: any; at the "
-                           "next start only)."},
+                           "pin the daemon to these CPUs (e.g. 1 or 0,2-3; empty: any; the ones "
+                           "this machine has: /sys/devices/system/cpu/online)",
+                           "pin the daemon to these CPUs (\"1\", \"0,2\\-3\"; empty: any; at the "
+                           "next start only), numbered from 0: the ones this machine has are in\n"
+                           ".I /sys/devices/system/cpu/online\n"
+                           "(0\\-1 on a two-CPU machine). A CPU that is not there is named in a "
+                           "warning\nwith the ones that are."},
     [RD_S_SCHED_FIFO] =
         {"sched_fifo", "sched-fifo", 0, "PRIO", RD_T_INT, 0, 99, "0", F(sched_fifo), GRP_RT,
          "run SCHED_FIFO at priority PRIO (1..99; 0: the normal scheduler); "

@@ -25,7 +25,7 @@ add_test(NAME retarget_cli
 find_program(RT_PYTHON3 python3 REQUIRED)
 add_test(NAME include_circles
   COMMAND ${RT_PYTHON3} ${PROJECT_SOURCE_DIR}/scripts/check-include-cycles --root ${PROJECT_SOURCE_DIR}
-          --known ${CMAKE_CURRENT_SOURCE_DIR}/include-circles.known daemon proto clients bench tests)
+          daemon proto clients bench tests)
 add_test(NAME include_circles_selftest
   COMMAND ${RT_PYTHON3} ${PROJECT_SOURCE_DIR}/scripts/check-include-cycles --self-test)
 # The retarget command onto VRM avatars (BVH and VRMA out, --print-map, bad avatars).

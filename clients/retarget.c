@@ -564,6 +564,8 @@ int main(int argc, char **argv)
 		print_quality_row("jitter ratio (out / source)", q.jitter_ratio, b.jitter_ratio, !!base, "%.4f");
 		print_quality_row("mirrored-limb frames", (double)q.mirrored_frames,
 				  (double)b.mirrored_frames, !!base, "%.0f");
+		print_quality_row("pops (accel > 20x source's)", (double)q.pop_frames,
+				  (double)b.pop_frames, !!base, "%.0f");
 		printf("  close-pair samples                 %ld (pairs >= 2 bones apart, source d/tau < 0.1)\n",
 		       q.close_samples);
 		if (o.distances) {

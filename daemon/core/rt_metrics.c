@@ -42,11 +42,39 @@ static int bin_of(double e)
 	return b;
 }
 
+/* Offset of b from the line through a and c (0 when a = c). */
+static void line_offset(const double a[3], const double b[3], const double c[3], double e[3])
+{
+	double ac[3], ab[3];
+	rt_v3sub(ac, c, a);
+	rt_v3sub(ab, b, a);
+	double l2 = rt_v3dot(ac, ac);
+	if (!(l2 > 0)) {
+		rt_v3copy(e, ab);
+		return;
+	}
+	rt_v3axpy(e, ab, -rt_v3dot(ab, ac) / l2, ac);
+}
+
+int rt_metrics_wrong_way(const rt_rig *rig, int h, const double (*src)[3],
+			 const double (*out)[3])
+{
+	const int *k = rig->hinge[h];
+	double es[3], eo[3];
+	line_offset(src[k[0]], src[k[1]], src[k[2]], es);
+	line_offset(out[k[0]], out[k[1]], out[k[2]], eo);
+	double ls = rt_v3dist(src[k[0]], src[k[1]]), lo = rt_v3dist(out[k[0]], out[k[1]]);
+	double ns = rt_v3norm(es), no = rt_v3norm(eo);
+	if (!(ns > RT_WRONG_BEND * ls) || !(no > RT_WRONG_BEND * lo))
+		return 0;
+	return rt_v3dot(es, eo) < RT_WRONG_COS * ns * no;
+}
+
 int rt_metrics_any_mirrored(const rt_rig *rig, const double (*src)[3],
 			    const double (*out)[3])
 {
-	for (int h = 0; h < rig->nhinges; h++)
-		if (rt_hinge_mirrored(rig, h, src, out))
+	for (int i = 0; i < rig->nlimbs; i++)
+		if (rt_metrics_wrong_way(rig, rig->limb[i], src, out))
 			return 1;
 	return 0;
 }
@@ -84,18 +112,25 @@ void rt_metrics_add(rt_metrics *m, const double (*src)[3],
 			m->bone_err_max = e;
 	}
 	if (m->frames >= 2) {
+		double fs = 0, fo = 0;
 		for (int p = 0; p < n; p++) {
 			double a[3];
 			for (int i = 0; i < 3; i++)
 				a[i] = src[p][i] - 2 * m->prev[p][0][i] +
 				       m->prev[p][1][i];
-			m->acc_src += rt_v3norm(a);
+			fs += rt_v3norm(a);
 			for (int i = 0; i < 3; i++)
 				a[i] = out[p][i] - 2 * m->prev[p][2][i] +
 				       m->prev[p][3][i];
-			m->acc_out += rt_v3norm(a);
+			fo += rt_v3norm(a);
 		}
+		m->acc_src += fs;
+		m->acc_out += fo;
 		m->acc_n++;
+		if (fo > RT_POP_RATIO * fs)
+			m->pops++;
+		if (fs > 0 && fo / fs > m->pop_max)
+			m->pop_max = fo / fs;
 	}
 	for (int p = 0; p < n; p++) {
 		rt_v3copy(m->prev[p][1], m->prev[p][0]);
@@ -140,4 +175,6 @@ void rt_metrics_result(const rt_metrics *m, rt_quality *q)
 	q->bone_err_max = m->bone_err_max;
 	q->jitter_ratio = m->acc_src > 0 ? m->acc_out / m->acc_src : 1.0;
 	q->mirrored_frames = m->mirrored;
+	q->pop_frames = m->pops;
+	q->pop_max = m->pop_max;
 }

@@ -20,7 +20,11 @@ typedef struct rt_quality {
 	double all_p95;
 	double bone_err_max; /* max relative bone-length error */
 	double jitter_ratio; /* mean joint acceleration, out / source */
-	long mirrored_frames; /* frames with a limb bend mirrored */
+	long mirrored_frames; /* frames with an elbow or knee bent the wrong way
+				 (rt_metrics_wrong_way) */
+	long pop_frames;      /* frames whose summed point acceleration is over
+				 RT_POP_RATIO x the source's */
+	double pop_max;	      /* the largest such ratio of a frame */
 } rt_quality;
 
 typedef struct rt_metrics {
@@ -32,6 +36,8 @@ typedef struct rt_metrics {
 	double acc_out, acc_src;
 	long acc_n;
 	long mirrored;
+	long pops;
+	double pop_max;
 	double (*hist)[2]; /* [bin][0: close count, 1: weighted all] */
 	double (*prev)[4][3]; /* per point: src t-1, src t-2, out t-1, out t-2 */
 } rt_metrics;
@@ -43,7 +49,22 @@ void rt_metrics_add(rt_metrics *m, const double (*src)[3],
 		    const double (*out)[3]);
 void rt_metrics_result(const rt_metrics *m, rt_quality *q);
 
-/* 1 if any hinge of the rig bends the opposite way in out and src. */
+/* Limb hinge h of the rig (an index into rig->hinge) is bent the wrong
+ * way in out: clearly bent in both (the middle point more than
+ * RT_WRONG_BEND x the upper bone's length off the line through its
+ * neighbours) and the two bend directions (those offsets) more than 120
+ * degrees apart. */
+#define RT_WRONG_BEND 0.10
+#define RT_WRONG_COS (-0.5)
+int rt_metrics_wrong_way(const rt_rig *rig, int h, const double (*src)[3],
+			 const double (*out)[3]);
+
+/* A pop: a frame whose acceleration summed over the points (second
+ * difference of positions, from the third frame on) is over this many
+ * times the source's. */
+#define RT_POP_RATIO 20.0
+
+/* 1 if any elbow or knee of the rig (rig->limb) is bent the wrong way. */
 int rt_metrics_any_mirrored(const rt_rig *rig, const double (*src)[3],
 			    const double (*out)[3]);
 

@@ -20,6 +20,9 @@ static double fit(int n, const double (*a)[3], const double (*b)[3],
 	return r;
 }
 
+static int limbs_wrong(const rt_rig *rig, const double (*a)[3], const double q[4],
+		       const double (*b)[3]);
+
 int rt_pose_align(const rt_rig *rig, const double (*p)[3], double (*x)[3])
 {
 	const int n = rig->np;
@@ -52,7 +55,11 @@ int rt_pose_align(const rt_rig *rig, const double (*p)[3], double (*x)[3])
 	 * be a meaningfully better fit: skip the second fit (the common case) */
 	double rm = r < 0.0025 * spread ? r
 					: fit(n, (const double(*)[3])m, (const double(*)[3])b, qm);
-	if (rm < 0.5 * r) {
+	/* ... and never when the mirror image bends more elbows and knees
+	 * the wrong way than the pose does (the solve keeps them on the
+	 * source's side: README "Bend sides") */
+	if (rm < 0.5 * r && limbs_wrong(rig, (const double(*)[3])m, qm, (const double(*)[3])b) <=
+				    limbs_wrong(rig, (const double(*)[3])a, q, (const double(*)[3])b)) {
 		flipped = 1;
 		memcpy(a, m, sizeof(double[3]) * (size_t)n);
 		rt_qcopy(q, qm);
@@ -110,6 +117,19 @@ int rt_hinge_mirrored(const rt_rig *rig, int h, const double (*p)[3],
 	if (sp < RT_BEND_MIN || sx < RT_BEND_MIN)
 		return 0;
 	return rt_v3dot(ep, ex) < RT_MIRROR_COS * rt_v3norm(ep) * rt_v3norm(ex);
+}
+
+/* Elbows and knees of a (rotated by q) bent the other way from b's. */
+static int limbs_wrong(const rt_rig *rig, const double (*a)[3], const double q[4],
+		       const double (*b)[3])
+{
+	double y[RT_MAX_POINTS][3];
+	for (int i = 0; i < rig->np; i++)
+		rt_qrot(y[i], q, a[i]);
+	int n = 0;
+	for (int i = 0; i < rig->nlimbs; i++)
+		n += rt_hinge_mirrored(rig, rig->limb[i], b, (const double(*)[3])y);
+	return n;
 }
 
 int rt_pose_repair_limbs(const rt_rig *rig, const double (*p)[3],

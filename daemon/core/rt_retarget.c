@@ -47,6 +47,68 @@
  * frame was two thirds of the solve time (retarget-bench). */
 #define RT_PRECOND_TOL 0.25
 
+/* Bend sides (README "Beyond the paper"). Distances hardly tell a knee
+ * bent forwards from one bent backwards, and once the proportions change
+ * the denormalised EDM is not Euclidean and its best fit can be the fold.
+ * Each elbow and knee (rig->limb) gets the one-sided term
+ * k max(0, margin - e . (x_b - foot))^2 (rt_solver_set_sides): e the
+ * source's bend direction (the middle point's offset from the line through
+ * its neighbours), foot the point of the target's a-c line at the source's
+ * projection, margin RT_SIDE_MARGIN x the source's bend relative to its
+ * upper bone x the target's upper bone. It acts only while the solution
+ * bends less than that towards the source's side, so a limb bent as the
+ * source bends it feels nothing; its weight fades in with the source's
+ * bend, from RT_SIDE_FROM to RT_SIDE_FULL of the upper bone (a nearly
+ * straight limb has no side to keep, and its direction is noise). */
+#define RT_SIDE_WEIGHT 100.0
+#define RT_SIDE_MARGIN 0.5
+#define RT_SIDE_FROM 0.03
+#define RT_SIDE_FULL 0.10
+#define RT_COLD_PIN 0.1
+
+static double smooth01(double x)
+{
+	if (x <= 0)
+		return 0;
+	if (x >= 1)
+		return 1;
+	return x * x * (3 - 2 * x);
+}
+
+/* This frame's bend-side terms from the source points r->p. */
+static void frame_sides(rt_retargeter *r)
+{
+	const rt_rig *rig = r->rig;
+	rt_side sd[RT_SOLVER_MAX_SIDES];
+	int n = 0;
+	if (r->opt.bend_side > 0)
+		for (int i = 0; i < rig->nlimbs && n < RT_SOLVER_MAX_SIDES; i++) {
+			const int *h = rig->hinge[rig->limb[i]];
+			const double *a = r->p[h[0]], *b = r->p[h[1]], *c = r->p[h[2]];
+			double ac[3], ab[3], e[3];
+			rt_v3sub(ac, c, a);
+			rt_v3sub(ab, b, a);
+			double l2 = rt_v3dot(ac, ac), up = rt_v3norm(ab);
+			if (!(l2 > 0) || !(up > 0))
+				continue;
+			double t = rt_v3dot(ab, ac) / l2;
+			rt_v3axpy(e, ab, -t, ac);
+			double bend = rt_v3normalize(e) / up;
+			double wgt = smooth01((bend - RT_SIDE_FROM) / (RT_SIDE_FULL - RT_SIDE_FROM));
+			if (!(wgt > 0))
+				continue;
+			rt_side *s = &sd[n++];
+			s->a = h[0];
+			s->b = h[1];
+			s->c = h[2];
+			s->lam = t;
+			rt_v3copy(s->e, e);
+			s->margin = RT_SIDE_MARGIN * bend * rig->pt_len_tgt[h[1]];
+			s->k = r->opt.bend_side * wgt;
+		}
+	rt_solver_set_sides(&r->solver, sd, n);
+}
+
 void rt_retarget_opts_default(rt_retarget_opts *o)
 {
 	o->method = RT_METHOD_EDM;
@@ -58,6 +120,7 @@ void rt_retarget_opts_default(rt_retarget_opts *o)
 	o->predict = 1;
 	o->contact_gain = 100;
 	o->temporal = 10;
+	o->bend_side = RT_SIDE_WEIGHT;
 	o->hold_ms = 100;
 }
 
@@ -67,6 +130,7 @@ void rt_retarget_opts_paper(rt_retarget_opts *o)
 	o->predict = 0;
 	o->contact_gain = 0;
 	o->temporal = 0;
+	o->bend_side = 0;
 }
 
 int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
@@ -81,10 +145,11 @@ int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
 	const rt_retarget_opts *q = &r->opt;
 	if (q->iters < 0 || q->first_iters < 0 || !(q->budget_ms >= 0) ||
 	    !(q->gtol >= 0) || !(q->contact_gain >= 0) || !(q->temporal >= 0) ||
+	    !(q->bend_side >= 0) || !isfinite(q->bend_side) ||
 	    !isfinite(q->budget_ms) || !isfinite(q->contact_gain) || !isfinite(q->temporal) ||
 	    !(q->hold_ms >= 0) || !isfinite(q->hold_ms))
 		return rt_err_set(err, RT_ERR_INVALID,
-				  "invalid retarget options (negative or non-finite iterations, budget, tolerance, contact gain, temporal weight or hold time)");
+				  "invalid retarget options (negative or non-finite iterations, budget, tolerance, contact gain, temporal weight, bend-side weight or hold time)");
 	r->d = calloc((size_t)rig->npairs, sizeof(double));
 	r->wf = calloc((size_t)rig->npairs, sizeof(double));
 	r->x = calloc((size_t)rig->np, sizeof(double[3]));
@@ -162,9 +227,11 @@ static void frame_weights(rt_retargeter *r)
 	rt_solver_set_weights(&r->solver, r->wf);
 }
 
-/* One solve from r->x with the anchor as set, then alignment, root
- * placement and limb-flip repair (with a settling solve when a limb was
- * repaired). Accumulates into s. */
+/* One solve from r->x with the anchor and bend sides as set, then
+ * alignment and root placement. Accumulates into s. Limbs are not
+ * repaired after the solve: the bend-side terms keep elbows and knees on
+ * the source's side inside it (turning a limb half a turn after the solve,
+ * as this did before, made pops: README "Bend sides"). */
 static int solve_step(rt_retargeter *r, int iters, double gtol, int64_t deadline,
 		      rt_frame_stats *s)
 {
@@ -177,23 +244,6 @@ static int solve_step(rt_retargeter *r, int iters, double gtol, int64_t deadline
 	s->iterations += info.iterations;
 	s->deadline_hit |= info.deadline_hit;
 	s->flips_repaired += rt_pose_align(rig, (const double(*)[3])r->p, r->x);
-	int limbs = rt_pose_repair_limbs(rig, (const double(*)[3])r->p, r->x);
-	s->flips_repaired += limbs;
-	if (limbs && !info.deadline_hit) {
-		/* Settle the repaired limbs, then place the pose again. The
-		 * anchor moves to the repaired pose, or it would pull the
-		 * limb back into the mirror image. */
-		if (r->solver.mu > 0)
-			rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x,
-					     r->solver.mu);
-		rc = rt_solver_solve(&r->solver, r->d, r->x, r->opt.iters,
-				     r->opt.gtol, deadline, &info);
-		if (rc)
-			return rc;
-		s->iterations += info.iterations;
-		s->deadline_hit |= info.deadline_hit;
-		rt_pose_align(rig, (const double(*)[3])r->p, r->x);
-	}
 	s->stress = info.stress;
 	s->converged = info.converged;
 	return 0;
@@ -225,7 +275,15 @@ static int solve_cold(rt_retargeter *r, const double *src_frame,
 			rt_v3axpy(r->x[q], r->x[a], rig->pt_len_tgt[q], dir);
 		}
 	}
-	rt_solver_set_anchor(&r->solver, NULL, 0);
+	/* The bend-side terms are in the source's axes, and a cold solve has
+	 * no temporal anchor: left free, it turned the whole body until a
+	 * folded knee satisfied them (CMU 13_29 legs x1.3 cut at frame 2263).
+	 * A weak pull towards the start (RT_COLD_PIN, 1% of the temporal
+	 * weight) pins the rotation. */
+	if (r->opt.bend_side > 0)
+		rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x, RT_COLD_PIN);
+	else
+		rt_solver_set_anchor(&r->solver, NULL, 0);
 	return solve_step(r, r->opt.first_iters,
 			  r->opt.gtol * (r->opt.precondition ? RT_COLD_GTOL : 1), deadline, s);
 }
@@ -292,6 +350,7 @@ int rt_retarget_solve_points(rt_retargeter *r, const double *src_frame, int64_t 
 	rt_frame_stats s = *st;
 	int64_t deadline = deadline_after(t0, r->opt.budget_ms);
 	int rc;
+	frame_sides(r);
 	if (r->frames == 0) {
 		rc = solve_cold(r, src_frame, deadline, &s);
 	} else {

@@ -32,6 +32,9 @@ typedef struct rt_retarget_opts {
 	int predict;	     /* warm start moved by the source's motion (1) */
 	double contact_gain; /* C in 1 + C exp(-(d/tau / 0.1)^2) (100) */
 	double temporal;     /* mu of the pull towards the prediction (10) */
+	double bend_side;    /* weight of the bend-side term keeping each elbow
+				and knee on the source's side (README "Beyond
+				the paper"; 0: off) */
 	/* Distance input (rt_retarget_distances): a measured pair missing
 	 * from a frame keeps its last value this long, then drops out. */
 	double hold_ms; /* (100) */

@@ -230,6 +230,73 @@ static int is_dummy_root(const rt_skeleton *s)
 	return nchild == 1 && rt_joint_has_pos(&s->joints[child]);
 }
 
+/* The unbranched chain below point c (c and its single-child
+ * descendants, down to a leaf or a branching point, which is included):
+ * its length in points. */
+static int chain_len(const rt_rig *rig, int c)
+{
+	int len = 1;
+	for (int q = c; rig->pt_nchild[q] == 1; len++) {
+		int next = -1;
+		for (int t = q + 1; t < rig->np; t++)
+			if (rig->pt_parent[t] == q) {
+				next = t;
+				break;
+			}
+		q = next;
+	}
+	return len;
+}
+
+/* the branching point (or the root) a chain hangs from: the nearest
+ * ancestor of p with more than one child */
+static int chain_top(const rt_rig *rig, int p)
+{
+	int q = rig->pt_parent[p];
+	while (q > 0 && rig->pt_nchild[q] == 1)
+		q = rig->pt_parent[q];
+	return q;
+}
+
+/* The chain start (the child of the branching point) that p is on. */
+static int chain_start(const rt_rig *rig, int p)
+{
+	int top = chain_top(rig, p);
+	while (p >= 0 && rig->pt_parent[p] != top)
+		p = rig->pt_parent[p];
+	return p;
+}
+
+static void find_limbs(rt_rig *rig)
+{
+	rig->nlimbs = 0;
+	for (int c = 1; c < rig->np; c++) {
+		int top = rig->pt_parent[c];
+		if (top < 0 || rig->pt_nchild[top] < 2)
+			continue; /* not the start of a chain */
+		int len = chain_len(rig, c), twin = 0;
+		for (int o = 1; o < rig->np; o++)
+			if (o != c && rig->pt_parent[o] == top && chain_len(rig, o) == len)
+				twin = 1;
+		if (!twin)
+			continue;
+		int best = -1;
+		double bl = 0;
+		for (int h = 0; h < rig->nhinges; h++) {
+			int a = rig->hinge[h][0], b = rig->hinge[h][1], e = rig->hinge[h][2];
+			if (a == top || chain_start(rig, b) != c)
+				continue;
+			double m = fmin(rig->pt_len_tgt[b], rig->pt_len_tgt[e]);
+			if (m > bl) {
+				bl = m;
+				best = h;
+			}
+		}
+		if (best >= 0)
+			rig->limb[rig->nlimbs++] = best;
+	}
+}
+
 int rt_rig_build(rt_rig *rig, const rt_skeleton *src, const rt_skeleton *tgt,
 		 const int map[RT_MAX_JOINTS], rt_err *err)
 {
@@ -395,6 +462,8 @@ int rt_rig_build(rt_rig *rig, const rt_skeleton *src, const rt_skeleton *tgt,
 		rig->hinge[rig->nhinges][2] = c;
 		rig->nhinges++;
 	}
+
+	find_limbs(rig);
 
 	/* Default leg ratio and body size: the longest chains. */
 	double mt = 0, ms = 0;

@@ -94,6 +94,13 @@ typedef struct rt_rig {
 	 * detect and repair mirrored limb bends. */
 	int nhinges;
 	int hinge[RT_MAX_POINTS][3];
+	/* The elbows and knees among them (indices into hinge): on each
+	 * unbranched chain that leaves a branching point beside a sibling
+	 * chain of as many points (the two legs, the two arms; not the spine
+	 * or the neck), the hinge with the longest shorter bone whose upper
+	 * point is not the branching point itself (a hip or a clavicle). */
+	int nlimbs;
+	int limb[RT_MAX_POINTS];
 
 	/* Root placement: source root trajectory times leg_ratio
 	 * (target / source leg length). Set by rt_rig_set_reference. */

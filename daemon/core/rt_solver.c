@@ -812,6 +812,34 @@ RT_INLINE double anchor_fg(int n, int np, double mu, const double *restrict a,
 	return mu * hsum8(acc);
 }
 
+/* The bend-side terms (rt_solver_set_sides), added like the anchor: one
+ * pass over at most RT_SOLVER_MAX_SIDES hinges, in double precision. */
+static double sides_fg(const rt_solver *s, int np, const double *restrict p,
+                       double *restrict g)
+{
+	double f = 0;
+	for (int i = 0; i < s->nsides; i++) {
+		const rt_side *h = &s->sides[i];
+		const double ca = -(1 - h->lam), cc = -h->lam;
+		double off = 0;
+		for (int c = 0; c < 3; c++)
+			off += h->e[c] * (p[c * np + h->b] + ca * p[c * np + h->a] +
+			                  cc * p[c * np + h->c]);
+		const double v = h->margin - off;
+		if (!(v > 0))
+			continue;
+		f += h->k * v * v;
+		if (g)
+			for (int c = 0; c < 3; c++) {
+				const double q = -2 * h->k * v * h->e[c];
+				g[c * np + h->b] += q;
+				g[c * np + h->a] += ca * q;
+				g[c * np + h->c] += cc * q;
+			}
+	}
+	return f;
+}
+
 /* ------------------------------------------------------------ small algebra
  *
  * Over whole blocks (nb a multiple of RT_SOLVER_PAD), eight lanes; sums
@@ -2139,6 +2167,23 @@ void rt_solver_set_anchor(rt_solver *s, const double (*a)[3], double mu)
 	s->mu = mu;
 }
 
+int rt_solver_set_sides(rt_solver *s, const rt_side *sides, int n)
+{
+	if (n < 0 || n > RT_SOLVER_MAX_SIDES || (n > 0 && !sides))
+		return RT_ERR_INVALID;
+	for (int i = 0; i < n; i++) {
+		const rt_side *h = &sides[i];
+		if (h->a < 0 || h->a >= s->n || h->b < 0 || h->b >= s->n || h->c < 0 ||
+		    h->c >= s->n || !isfinite(h->lam) || !isfinite(h->margin) || !isfinite(h->k) ||
+		    h->k < 0 || !isfinite(h->e[0]) || !isfinite(h->e[1]) || !isfinite(h->e[2]))
+			return RT_ERR_INVALID;
+	}
+	if (n > 0)
+		memcpy(s->sides, sides, sizeof *sides * (size_t)n);
+	s->nsides = n;
+	return 0;
+}
+
 static void pre_free(rt_solver *s)
 {
 	free(s->minv);
@@ -2297,8 +2342,11 @@ void rt_solver_free(rt_solver *s)
 /* ------------------------------------------------------------ the plain method */
 
 #define OBJ_FG(T_, H_)                                                                     \
-	(eval_fg(isa, n, np, w, d, (T_), (H_)) + (mu > 0 ? anchor_fg(n, np, mu, A, (T_), (H_)) : 0))
-#define OBJ_F(T_) (eval_f(isa, n, np, w, d, (T_)) + (mu > 0 ? anchor_fg(n, np, mu, A, (T_), NULL) : 0))
+	(eval_fg(isa, n, np, w, d, (T_), (H_)) + (mu > 0 ? anchor_fg(n, np, mu, A, (T_), (H_)) : 0) + \
+	 (s->nsides ? sides_fg(s, np, (T_), (H_)) : 0))
+#define OBJ_F(T_)                                                                          \
+	(eval_f(isa, n, np, w, d, (T_)) + (mu > 0 ? anchor_fg(n, np, mu, A, (T_), NULL) : 0) + \
+	 (s->nsides ? sides_fg(s, np, (T_), NULL) : 0))
 
 RT_INLINE int solve_spg(rt_solver *s, const double *d, int max_iters, double gtol,
                         double dscale, int64_t deadline_ns, rt_solve_info *info)
@@ -2507,10 +2555,12 @@ RT_INLINE int solve_qn(rt_solver *s, const double *d, int max_iters, double gtol
 	}
 #define QN_FG(T_, H_)                                                                          \
 	((lowp ? eval_fg_f32(ft, n, np, (T_), (H_)) : eval_fg(isa, n, np, w, d, (T_), (H_))) + \
-	 (mu > 0 ? anchor_fg(n, np, mu, A, (T_), (H_)) : 0))
+	 (mu > 0 ? anchor_fg(n, np, mu, A, (T_), (H_)) : 0) +                                  \
+	 (s->nsides ? sides_fg(s, np, (T_), (H_)) : 0))
 #define QN_F(T_)                                                                 \
 	((lowp ? eval_f_f32(ft, n, np, (T_)) : eval_f(isa, n, np, w, d, (T_))) + \
-	 (mu > 0 ? anchor_fg(n, np, mu, A, (T_), NULL) : 0))
+	 (mu > 0 ? anchor_fg(n, np, mu, A, (T_), NULL) : 0) +                    \
+	 (s->nsides ? sides_fg(s, np, (T_), NULL) : 0))
 #define QN_EQ5(T_) (lowp ? eval_f_f32(ft, n, np, (T_)) : eval_f(isa, n, np, w, d, (T_)))
 #else
 	(void)use_f32;
@@ -2525,7 +2575,8 @@ RT_INLINE int solve_qn(rt_solver *s, const double *d, int max_iters, double gtol
 	if (lowp && gn && !rebuilds) {
 		double turned;
 		f = eval_fg_turn_f32(ft, n, np, X, G, &turned) +
-		    (mu > 0 ? anchor_fg(n, np, mu, A, X, G) : 0);
+		    (mu > 0 ? anchor_fg(n, np, mu, A, X, G) : 0) +
+		    (s->nsides ? sides_fg(s, np, X, G) : 0);
 		if (s->pre_turn <= 0 || !(turned < s->pre_turn)) {
 			pre_build(s, X);
 			rebuilds++;
@@ -2660,7 +2711,7 @@ RT_INLINE int solve_qn(rt_solver *s, const double *d, int max_iters, double gtol
 	info->evaluations = evals;
 	/* eq. 5 alone (without the anchor term), in the precision the solve
 	 * ended in */
-	info->stress = mu > 0 ? QN_EQ5(X) : f;
+	info->stress = mu > 0 || s->nsides ? QN_EQ5(X) : f;
 #undef QN_FG
 #undef QN_F
 #undef QN_EQ5
@@ -2806,7 +2857,7 @@ int rt_solver_solve(rt_solver *s, const double *d, double (*x)[3], int max_iters
 		x[u][2] = B[2 * np + u];
 	}
 	/* eq. 5 alone, without the anchor term */
-	if (s->mu > 0 && !qn)
+	if ((s->mu > 0 || s->nsides) && !qn)
 		info->stress = eval_f(s->isa, n, np, s->w, d, B);
 	return 0;
 }

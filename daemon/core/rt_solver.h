@@ -64,6 +64,19 @@ typedef struct rt_solve_info {
 	int rebuilds;	 /* preconditioner (re)builds inside this solve */
 } rt_solve_info;
 
+/* A bend-side term (rt_solver_set_sides): middle point b of a hinge a-b-c
+ * should sit at least margin along the unit direction e from the point
+ * a + lam (c - a) of the line through its neighbours. */
+typedef struct rt_side {
+	int a, b, c;	/* point indices */
+	double lam;	/* where the middle point's foot is on a-c */
+	double e[3];	/* the side it should bend to (unit) */
+	double margin;	/* the offset along e below which the term pulls */
+	double k;	/* its weight (0: off) */
+} rt_side;
+
+#define RT_SOLVER_MAX_SIDES 16
+
 typedef struct rt_solver {
 	int n;
 	int npairs;
@@ -100,6 +113,8 @@ typedef struct rt_solver {
 	void *f32;	 /* single-precision kernel tables (AVX-512) */
 	int f32_w;	 /* 1: their weights are the current ones */
 	int isa;	 /* rt_solver_isa in use */
+	int nsides;	 /* bend-side terms (rt_solver_set_sides) */
+	rt_side sides[RT_SOLVER_MAX_SIDES];
 } rt_solver;
 
 /* Bounds on the spectral step (Birgin-Martinez-Raydan safeguards), in units
@@ -168,6 +183,18 @@ int rt_solver_precondition(rt_solver *s, int on, double mu, rt_err *err);
  * workspace; mu <= 0 or a = NULL removes it). Used as a temporal term: a is
  * the predicted pose. Never allocates. */
 void rt_solver_set_anchor(rt_solver *s, const double (*a)[3], double mu);
+
+/* Add to the objective, for each side term i,
+ *
+ *   k_i max(0, margin_i - e_i . (x_b - (1 - lam_i) x_a - lam_i x_c))^2,
+ *
+ * a one-sided pull keeping the middle point of a hinge on one side of the
+ * line through its neighbours (the retargeter: each elbow and knee on the
+ * source's side). Copied; n = 0 removes them; at most RT_SOLVER_MAX_SIDES
+ * (RT_ERR_INVALID beyond, for a point out of range or a non-finite value;
+ * nothing changes then). Never allocates. The stress the solver reports
+ * is eq. 5 alone, without these terms or the anchor. */
+int rt_solver_set_sides(rt_solver *s, const rt_side *sides, int n);
 
 /* Solve from the start X (n x 3, overwritten with the result, which is the
  * best iterate seen). d: npairs target distances. Stops after max_iters

@@ -49,8 +49,10 @@ if "$bin" "$src" -o "$tmp/r.bvh" --report -q --budget-ms 0 | grep -q "close-pair
 
 # --- the portable kernels solve to the same result -----------------------
 # RETARGETD_ISA=scalar (the fallback a CPU without AVX2 gets) against the
-# kernels this CPU picks, every channel of every frame: 0.01 degrees (or
-# units), 5x what was measured
+# kernels this CPU picks, every channel of every frame: 0.05 degrees (or
+# units), 2x what was measured (0.0245 on the chest, frame 17, since the
+# bend-side terms: their one-sided pull ends a solve a little differently
+# in single and double precision; 0.0021 without them)
 "$bin" "$src" -o "$tmp/best.bvh" --scale '*ForeArm=1.35' --budget-ms 0 -q --report >"$tmp/best.rep"
 RETARGETD_ISA=scalar "$bin" "$src" -o "$tmp/scalar.bvh" --scale '*ForeArm=1.35' --budget-ms 0 -q \
   --report >"$tmp/scalar.rep"
@@ -66,7 +68,7 @@ a, b = motion(sys.argv[1]), motion(sys.argv[2])
 assert len(a) == len(b) and a, "frame counts"
 d = max(abs(x - y) for fa, fb in zip(a, b) for x, y in zip(fa, fb))
 print("# best kernels vs scalar: max channel difference %.5f" % d)
-sys.exit(0 if d <= 0.01 else 1)
+sys.exit(0 if d <= 0.05 else 1)
 PY
 then ok "portable kernels: same motion as $(awk '/^  solver/{print $(NF-1)}' "$tmp/best.rep")"
 else ko "portable kernels: same motion"; fi

@@ -51,3 +51,27 @@ add_test(NAME bench_smoke
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/smoke.sh $<TARGET_FILE:retarget-bench>
           ${CMAKE_SOURCE_DIR}/tests/data/cmu-mb_13_29-short.bvh)
 set_tests_properties(bench_smoke PROPERTIES TIMEOUT 60)
+
+# proportion-grid: the retargeter on bodies of other proportions (legs, arms,
+# torso; random ones), wrong-way elbows and knees, pops, jitter, contacts.
+add_executable(proportion-grid proportion_grid.c)
+target_link_libraries(proportion-grid PRIVATE retarget)
+target_compile_definitions(proportion-grid PRIVATE RT_BENCH_MOCAP="${RT_SHARED_MOCAP}"
+  RT_BENCH_FIXTURES="${CMAKE_SOURCE_DIR}/tests/data")
+
+# The proportion grid's fast subset (the bundled fixtures; legs x0.6, x0.7,
+# x1.3, x1.4, arms x0.7, x1.5, torso x0.8, x1.3, short legs with short arms):
+# no elbow or knee bent the wrong way, no pop, exact bones. And the property
+# test: random proportions (each leg, arm and the torso its own factor in the
+# grid's ranges; fixed seeds) never fold a hinge or pop.
+add_test(NAME proportion_grid_fast
+  COMMAND proportion-grid --check --quiet --goals wrong,pops,bones --cells 0,1,6,7,8,15,16,20,21
+          ${CMAKE_SOURCE_DIR}/tests/data/cmu-mb_13_29-short.bvh
+          ${CMAKE_SOURCE_DIR}/tests/data/cmu-3dsmax_131_01-short.bvh
+          ${CMAKE_SOURCE_DIR}/tests/data/cmu-daz-scaled_60_01-short.bvh)
+add_test(NAME proportion_property
+  COMMAND proportion-grid --check --quiet --goals wrong,pops,bones --random 12 --seed 2026
+          ${CMAKE_SOURCE_DIR}/tests/data/cmu-mb_13_29-short.bvh
+          ${CMAKE_SOURCE_DIR}/tests/data/cmu-3dsmax_131_01-short.bvh
+          ${CMAKE_SOURCE_DIR}/tests/data/cmu-daz-scaled_60_01-short.bvh)
+set_tests_properties(proportion_grid_fast proportion_property PROPERTIES TIMEOUT 300)

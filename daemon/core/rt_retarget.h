@@ -6,8 +6,7 @@
  *
  *   source frame -> FK -> points p -> target distances d (eqs. 1-4)
  *   -> spectral-gradient solve from the previous frame's solution (eq. 5)
- *      with each elbow and knee kept on the source's side (bend_side)
- *   -> align (no reflection), place the root
+ *   -> align (no reflection), place the root, repair mirrored limbs
  *   -> joint rotations on the target skeleton (rt_pose.h)
  */
 #ifndef RT_RETARGET_H
@@ -54,8 +53,7 @@ typedef struct rt_frame_stats {
 	double stress; /* eq. 5 at the solution */
 	int converged;
 	int deadline_hit;
-	int flips_repaired; /* torso mirror images repaired this frame (limbs are
-			       kept on their side in the solve) */
+	int flips_repaired; /* torso + limb flips repaired this frame */
 	/* distance input only */
 	int pairs_measured; /* point pairs with a live measurement (fresh or held) */
 	int anchored;	    /* 1: placed in the room by the anchors */

@@ -140,9 +140,7 @@ stop_daemon
 # rather than the offline tool's rotation transfer; at the take's T-pose
 # cut (frame 1) it lands a few percent away and the temporal term brings
 # it back within 1% in about half a second (measured: 6.3% at frame 1,
-# 0.95% at frame 59, 0.01% by frame 180). Since the bend-side terms each
-# cold solve is pinned weakly (0.1) to its own start, so the two agree later:
-# over 1% somewhere in frames 60-119, within 1% from frame 120 (checked).
+# 0.95% at frame 59, 0.01% by frame 180). Checked: within 1% from frame 60.
 tgt=$data/cmu-3dsmax_131_01-short.bvh map=$data/cmu-mb-to-3dsmax.map
 start_daemon --target "$tgt" --map "$map" --budget-ms 1000
 "$sub" --from "127.0.0.1:$port" --record "$tmp/tgt.bvh" --jsonl "$tmp/tgt.jsonl" --timeout 1.5 -q &
@@ -157,8 +155,8 @@ else
   "$tool" subset "$take" "$tmp/tgt.jsonl" "$tmp/tgt-input.bvh" > /dev/null &&
     "$offline" "$tmp/tgt-input.bvh" -o "$tmp/tgt-offline.bvh" --target "$tgt" --map "$map" --budget-ms 0 -q
 fi
-"$tool" bvhcmp "$tmp/tgt-offline.bvh" "$tmp/tgt.bvh" 0.01 120; rc=$?
-check "[ $rc -eq 0 ]" "--target --map: recording = offline retarget from frame 120 on (1% of body height)"
+"$tool" bvhcmp "$tmp/tgt-offline.bvh" "$tmp/tgt.bvh" 0.01 60; rc=$?
+check "[ $rc -eq 0 ]" "--target --map: recording = offline retarget from frame 60 on (1% of body height)"
 check "[ $(grep -c 'End Site' $tmp/tgt.bvh) -eq $(grep -c 'End Site' $tgt) ]" "--target: the target's End Sites are in the recording"
 stop_daemon
 

@@ -6,7 +6,8 @@
  *
  *   source frame -> FK -> points p -> target distances d (eqs. 1-4)
  *   -> spectral-gradient solve from the previous frame's solution (eq. 5)
- *   -> align (no reflection), place the root, repair mirrored limbs
+ *      with each elbow and knee kept on the source's side (bend_side)
+ *   -> align (no reflection), place the root
  *   -> joint rotations on the target skeleton (rt_pose.h)
  */
 #ifndef RT_RETARGET_H
@@ -53,7 +54,8 @@ typedef struct rt_frame_stats {
 	double stress; /* eq. 5 at the solution */
 	int converged;
 	int deadline_hit;
-	int flips_repaired; /* torso + limb flips repaired this frame */
+	int flips_repaired; /* torso mirror images repaired this frame (limbs are
+			       kept on their side in the solve) */
 	/* distance input only */
 	int pairs_measured; /* point pairs with a live measurement (fresh or held) */
 	int anchored;	    /* 1: placed in the room by the anchors */
@@ -171,5 +173,19 @@ int rt_retarget_dist_solve(rt_retargeter *r, int64_t t_ns, double *tgt_frame,
 int rt_retarget_distances(rt_retargeter *r, const rt_dist_meas *m, int n,
 			  int64_t t_ns, double *tgt_frame, rt_frame_stats *st,
 			  rt_err *err);
+
+/* ------------------------------------------------------ internal
+ *
+ * For the distance input (rt_dist.c), which shares the position path's
+ * solve. */
+/* The retargeting solve of rt_retarget_pose from its source points on:
+ * r->p (this frame) and r->p_prev (the previous one) set, r->d and r->wf
+ * filled and given to the solver (rt_solver_set_weights). Warm start or
+ * cold start (src_frame may be NULL), stress-jump re-solve, alignment to
+ * r->p, limb repair. Leaves the solution in r->x and adds to *st. t0: the
+ * frame's start (for the budget), ts: the solve's (for st->solve_us), mu:
+ * the temporal term's weight. Does not count the frame (r->frames). */
+int rt_retarget_solve_points(rt_retargeter *r, const double *src_frame, int64_t t0,
+			     int64_t ts, double mu, rt_frame_stats *st);
 
 #endif

@@ -49,26 +49,55 @@ if "$bin" "$src" -o "$tmp/r.bvh" --report -q --budget-ms 0 | grep -q "close-pair
 
 # --- the portable kernels solve to the same result -----------------------
 # RETARGETD_ISA=scalar (the fallback a CPU without AVX2 gets) against the
-# kernels this CPU picks, every channel of every frame: 0.05 degrees (or
-# units), 2x what was measured (0.0245 on the chest, frame 17, since the
-# bend-side terms: their one-sided pull ends a solve a little differently
-# in single and double precision; 0.0021 without them)
+# kernels this CPU picks, every joint of every frame: the angle between the
+# two rotations (and the root's translation in units) within 0.01 degrees;
+# measured 0.0022 (LowerBack, frame 17). Not channel by channel: near
+# gimbal lock (Spine1 at frame 17 has its middle angle at -87 degrees) two
+# rotations 0.002 degrees apart differ by 0.0245 in their first and last
+# Euler angles.
 "$bin" "$src" -o "$tmp/best.bvh" --scale '*ForeArm=1.35' --budget-ms 0 -q --report >"$tmp/best.rep"
 RETARGETD_ISA=scalar "$bin" "$src" -o "$tmp/scalar.bvh" --scale '*ForeArm=1.35' --budget-ms 0 -q \
   --report >"$tmp/scalar.rep"
 grep -q "scalar kernels" "$tmp/scalar.rep" && ok "RETARGETD_ISA=scalar: --report names the kernels" ||
   ko "RETARGETD_ISA=scalar: --report names the kernels: $(grep solver "$tmp/scalar.rep")"
 if python3 - "$tmp/best.bvh" "$tmp/scalar.bvh" <<'PY'
-import sys
-def motion(p):
+import sys, math
+def load(p):
     lines = open(p).read().split("\n")
+    chans = []
+    for l in lines:
+        t = l.split()
+        if t and t[0] in ("ROOT", "JOINT"): name = t[1]
+        if t and t[0] == "CHANNELS": chans.append((name, t[2:2 + int(t[1])]))
+        if l.startswith("MOTION"): break
     i = next(k for k, l in enumerate(lines) if l.startswith("Frame Time"))
-    return [[float(x) for x in l.split()] for l in lines[i + 1:] if l.strip()]
-a, b = motion(sys.argv[1]), motion(sys.argv[2])
-assert len(a) == len(b) and a, "frame counts"
-d = max(abs(x - y) for fa, fb in zip(a, b) for x, y in zip(fa, fb))
-print("# best kernels vs scalar: max channel difference %.5f" % d)
-sys.exit(0 if d <= 0.05 else 1)
+    return chans, [[float(x) for x in l.split()] for l in lines[i + 1:] if l.strip()]
+def rot(ax, deg):
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return {"X": [[1, 0, 0], [0, c, -s], [0, s, c]], "Y": [[c, 0, s], [0, 1, 0], [-s, 0, c]],
+            "Z": [[c, -s, 0], [s, c, 0], [0, 0, 1]]}[ax]
+def mul(a, b): return [[sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+def joints(chans, fr):
+    out, c = [], 0
+    for name, cs in chans:
+        R, T = [[1, 0, 0], [0, 1, 0], [0, 0, 1]], []
+        for ch in cs:
+            v = fr[c]; c += 1
+            if ch.endswith("rotation"): R = mul(R, rot(ch[0], v))
+            else: T.append(v)
+        out.append((name, R, T))
+    return out
+(ca, a), (cb, b) = load(sys.argv[1]), load(sys.argv[2])
+assert ca == cb and len(a) == len(b) and a, "skeletons or frame counts"
+worst = (0, 0, "")
+for f, (fa, fb) in enumerate(zip(a, b)):
+    for (n, Ra, Ta), (_, Rb, Tb) in zip(joints(ca, fa), joints(cb, fb)):
+        fro = math.sqrt(sum((Ra[i][j] - Rb[i][j]) ** 2 for i in range(3) for j in range(3)))
+        d = math.degrees(2 * math.asin(min(1, fro / (2 * math.sqrt(2)))))
+        d = max([d] + [abs(x - y) for x, y in zip(Ta, Tb)])
+        if d > worst[0]: worst = (d, f, n)
+print("# best kernels vs scalar: max %.5f degrees (or units), frame %d, %s" % worst)
+sys.exit(0 if worst[0] <= 0.01 else 1)
 PY
 then ok "portable kernels: same motion as $(awk '/^  solver/{print $(NF-1)}' "$tmp/best.rep")"
 else ko "portable kernels: same motion"; fi

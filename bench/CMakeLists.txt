@@ -74,4 +74,15 @@ add_test(NAME proportion_property
           ${CMAKE_SOURCE_DIR}/tests/data/cmu-mb_13_29-short.bvh
           ${CMAKE_SOURCE_DIR}/tests/data/cmu-3dsmax_131_01-short.bvh
           ${CMAKE_SOURCE_DIR}/tests/data/cmu-daz-scaled_60_01-short.bvh)
-set_tests_properties(proportion_grid_fast proportion_property PROPERTIES TIMEOUT 300)
+# And where the fixtures meet them (legs x0.7, x1.3, arms x1.5, torso x0.8,
+# x1.3): jitter <= 1.1x rotation transfer's (measured at most 1.086, daz
+# 60_01 legs x1.3) and, where rotation transfer breaks contacts, close-pair
+# error <= 1/3 of its own (at most 0.29, 131_01 legs x0.7). No deadline, so
+# the figures do not depend on the machine's load.
+add_test(NAME proportion_grid_fast_quality
+  COMMAND proportion-grid --check --quiet --goals jitter,contacts --cells 1,6,15,16,20
+          ${CMAKE_SOURCE_DIR}/tests/data/cmu-mb_13_29-short.bvh
+          ${CMAKE_SOURCE_DIR}/tests/data/cmu-3dsmax_131_01-short.bvh
+          ${CMAKE_SOURCE_DIR}/tests/data/cmu-daz-scaled_60_01-short.bvh)
+set_tests_properties(proportion_grid_fast proportion_property proportion_grid_fast_quality
+  PROPERTIES TIMEOUT 300)

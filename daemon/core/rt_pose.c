@@ -23,7 +23,32 @@ static double fit(int n, const double (*a)[3], const double (*b)[3],
 static int limbs_wrong(const rt_rig *rig, const double (*a)[3], const double q[4],
 		       const double (*b)[3]);
 
-int rt_pose_align(const rt_rig *rig, const double (*p)[3], double (*x)[3])
+/* Where a (centred) lands once rotated by q and its root put on root. */
+static void place(int n, const double (*a)[3], const double q[4], const double root[3],
+		  double (*y)[3])
+{
+	double r0[3], shift[3];
+	rt_qrot(r0, q, a[0]);
+	rt_v3sub(shift, root, r0);
+	for (int i = 0; i < n; i++) {
+		rt_qrot(y[i], q, a[i]);
+		rt_v3add(y[i], y[i], shift);
+	}
+}
+
+static double dist2(int n, const double (*a)[3], const double (*b)[3])
+{
+	double s = 0;
+	for (int i = 0; i < n; i++) {
+		double v[3];
+		rt_v3sub(v, a[i], b[i]);
+		s += rt_v3dot(v, v);
+	}
+	return s;
+}
+
+int rt_pose_align(const rt_rig *rig, const double (*p)[3], const double (*ref)[3],
+		  double (*x)[3])
 {
 	const int n = rig->np;
 	/* Uniform weights: weighting the points near the root more
@@ -59,21 +84,29 @@ int rt_pose_align(const rt_rig *rig, const double (*p)[3], double (*x)[3])
 	 * the wrong way than the pose does (the solve keeps them on the
 	 * source's side: README "Bend sides") */
 	if (rm < 0.5 * r && limbs_wrong(rig, (const double(*)[3])m, qm, (const double(*)[3])b) <=
-				    limbs_wrong(rig, (const double(*)[3])a, q, (const double(*)[3])b)) {
+				    limbs_wrong(rig, (const double(*)[3])a, q, (const double(*)[3])b))
 		flipped = 1;
+	double root[3];
+	rt_v3scale(root, p[0], rig->leg_ratio);
+	if (flipped && ref) {
+		/* ... nor when the pose the solve started from (the previous
+		 * frame's, moved by the source's motion) is nearer the pose
+		 * than its mirror image. A warm solve moves continuously from
+		 * that start, and a reflection is no continuous motion; with
+		 * other proportions than the source's (long arms in a bow) no
+		 * pose fits the source well, and the mirror image fitting it
+		 * better is chance: taking it was a pop (README "Bend sides"). */
+		double ya[RT_MAX_POINTS][3], ym[RT_MAX_POINTS][3];
+		place(n, (const double(*)[3])a, q, root, ya);
+		place(n, (const double(*)[3])m, qm, root, ym);
+		if (!(dist2(n, (const double(*)[3])ym, ref) < dist2(n, (const double(*)[3])ya, ref)))
+			flipped = 0;
+	}
+	if (flipped) {
 		memcpy(a, m, sizeof(double[3]) * (size_t)n);
 		rt_qcopy(q, qm);
 	}
-	double root[3];
-	rt_v3scale(root, p[0], rig->leg_ratio);
-	double r0[3];
-	rt_qrot(r0, q, a[0]);
-	double shift[3];
-	rt_v3sub(shift, root, r0);
-	for (int i = 0; i < n; i++) {
-		rt_qrot(x[i], q, a[i]);
-		rt_v3add(x[i], x[i], shift);
-	}
+	place(n, (const double(*)[3])a, q, root, x);
 	return flipped;
 }
 

@@ -22,8 +22,11 @@
  * proper rotation R fitted to p, then translated so that the root point
  * lands on leg_ratio * p[root]. If the mirror image of x fits p clearly
  * better than x itself, x is mirrored first (a torso flip) and 1 is
- * returned; otherwise 0. */
-int rt_pose_align(const rt_rig *rig, const double (*p)[3], double (*x)[3]);
+ * returned; otherwise 0. ref (np points, or NULL): the pose the solve
+ * started from, in the same frame; when given, x is mirrored only if its
+ * mirror image, aligned, is also nearer ref than x aligned is. */
+int rt_pose_align(const rt_rig *rig, const double (*p)[3], const double (*ref)[3],
+		  double (*x)[3]);
 
 /* 1 if hinge h bends in the opposite direction in x and in p (both bends
  * clearly non-straight). */

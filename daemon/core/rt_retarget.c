@@ -136,7 +136,7 @@ static void frame_weights(rt_retargeter *r)
  * the source's side inside it (turning a limb half a turn after the solve,
  * as this did before, made pops: README "Bend sides"). */
 static int solve_step(rt_retargeter *r, int iters, double gtol, int64_t deadline,
-		      rt_frame_stats *s)
+		      const double (*ref)[3], rt_frame_stats *s)
 {
 	const rt_rig *rig = r->rig;
 	rt_solve_info info;
@@ -146,7 +146,7 @@ static int solve_step(rt_retargeter *r, int iters, double gtol, int64_t deadline
 		return rc;
 	s->iterations += info.iterations;
 	s->deadline_hit |= info.deadline_hit;
-	s->flips_repaired += rt_pose_align(rig, (const double(*)[3])r->p, r->x);
+	s->flips_repaired += rt_pose_align(rig, (const double(*)[3])r->p, ref, r->x);
 	s->stress = info.stress;
 	s->converged = info.converged;
 	return 0;
@@ -188,7 +188,7 @@ static int solve_cold(rt_retargeter *r, const double *src_frame,
 	else
 		rt_solver_set_anchor(&r->solver, NULL, 0);
 	return solve_step(r, r->opt.first_iters,
-			  r->opt.gtol * (r->opt.precondition ? RT_COLD_GTOL : 1), deadline, s);
+			  r->opt.gtol * (r->opt.precondition ? RT_COLD_GTOL : 1), deadline, NULL, s);
 }
 
 int rt_retarget_frame(rt_retargeter *r, const double *src_frame,
@@ -272,7 +272,9 @@ int rt_retarget_solve_points(rt_retargeter *r, const double *src_frame, int64_t 
 					r->x[q][i] += rig->leg_ratio *
 						      (r->p[q][i] - r->p_prev[q][i]);
 		rt_solver_set_anchor(&r->solver, (const double(*)[3])r->x, mu);
-		rc = solve_step(r, r->opt.iters, r->opt.gtol, deadline, &s);
+		memcpy(r->x_pred, r->x, sizeof(double[3]) * (size_t)rig->np);
+		rc = solve_step(r, r->opt.iters, r->opt.gtol, deadline,
+				(const double(*)[3])r->x_pred, &s);
 		/* a jump, relative to the previous frame and to the scale of
 		 * this one (stress / sum w d^2 below 1e-9 is converged in any
 		 * case) */

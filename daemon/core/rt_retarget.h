@@ -71,6 +71,7 @@ typedef struct rt_retargeter {
 	double (*p)[3];	 /* np source points of the current frame */
 	double (*p_prev)[3]; /* and of the previous one */
 	double (*x_keep)[3]; /* the warm solution while a cold one is tried */
+	double (*x_pred)[3]; /* a warm frame's start (the mirror test's reference) */
 	double prev_stress;  /* eq. 5 of the previous frame */
 	double (*pos)[3]; /* FK scratch, RT_MAX_JOINTS */
 	double (*end)[3];

@@ -65,10 +65,11 @@ int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
 	r->p = calloc((size_t)rig->np, sizeof(double[3]));
 	r->p_prev = calloc((size_t)rig->np, sizeof(double[3]));
 	r->x_keep = calloc((size_t)rig->np, sizeof(double[3]));
+	r->x_pred = calloc((size_t)rig->np, sizeof(double[3]));
 	r->pos = calloc(RT_MAX_JOINTS, sizeof(double[3]));
 	r->end = calloc(RT_MAX_JOINTS, sizeof(double[3]));
 	r->scratch_frame = calloc((size_t)rig->tgt.nchannels + 1, sizeof(double));
-	if (!r->d || !r->wf || !r->x || !r->p || !r->p_prev || !r->x_keep || !r->pos || !r->end ||
+	if (!r->d || !r->wf || !r->x || !r->p || !r->p_prev || !r->x_keep || !r->x_pred || !r->pos || !r->end ||
 	    !r->scratch_frame) {
 		rt_retargeter_free(r);
 		return rt_err_set(err, RT_ERR_NOMEM, "out of memory for a retargeter");
@@ -96,6 +97,7 @@ void rt_retargeter_free(rt_retargeter *r)
 	free(r->p);
 	free(r->p_prev);
 	free(r->x_keep);
+	free(r->x_pred);
 	free(r->pos);
 	free(r->end);
 	free(r->scratch_frame);

@@ -226,7 +226,7 @@ static void test_align_no_reflection(void **state)
 		rt_qrot(x[i], q, p[i]);
 		x[i][0] += 5;
 	}
-	assert_int_equal(rt_pose_align(&rig, (const double(*)[3])p, x), 0);
+	assert_int_equal(rt_pose_align(&rig, (const double(*)[3])p, NULL, x), 0);
 	for (int i = 0; i < 5; i++)
 		for (int c = 0; c < 3; c++)
 			assert_float_equal(x[i][c], p[i][c], 1e-9);
@@ -235,10 +235,43 @@ static void test_align_no_reflection(void **state)
 		rt_qrot(x[i], q, p[i]);
 		x[i][2] = -x[i][2];
 	}
-	assert_int_equal(rt_pose_align(&rig, (const double(*)[3])p, x), 1);
+	double xm[5][3];
+	memcpy(xm, x, sizeof xm);
+	assert_int_equal(rt_pose_align(&rig, (const double(*)[3])p, NULL, x), 1);
 	for (int i = 0; i < 5; i++)
 		for (int c = 0; c < 3; c++)
 			assert_float_equal(x[i][c], p[i][c], 1e-9);
+	/* with the solve's start as the reference: repaired when the start is
+	 * the source-like pose (the solve went through a reflection) ... */
+	memcpy(x, xm, sizeof x);
+	assert_int_equal(rt_pose_align(&rig, (const double(*)[3])p, (const double(*)[3])p, x), 1);
+	for (int i = 0; i < 5; i++)
+		for (int c = 0; c < 3; c++)
+			assert_float_equal(x[i][c], p[i][c], 1e-9);
+	/* ... and kept when the start is the mirror image itself, placed by
+	 * a proper rotation (a warm solve that did not move: no reflection) */
+	double a[5][3], b[5][3], cx[3] = {0, 0, 0}, cp[3] = {0, 0, 0}, ya[5][3], qa[4], r0[3];
+	for (int i = 0; i < 5; i++)
+		for (int c = 0; c < 3; c++) {
+			cx[c] += xm[i][c] / 5;
+			cp[c] += p[i][c] / 5;
+		}
+	for (int i = 0; i < 5; i++) {
+		rt_v3sub(a[i], xm[i], cx);
+		rt_v3sub(b[i], p[i], cp);
+	}
+	rt_best_rotation(5, (const double(*)[3])a, (const double(*)[3])b, NULL, qa);
+	rt_qrot(r0, qa, a[0]);
+	for (int i = 0; i < 5; i++) {
+		rt_qrot(ya[i], qa, a[i]);
+		for (int c = 0; c < 3; c++)
+			ya[i][c] += p[0][c] - r0[c];
+	}
+	memcpy(x, xm, sizeof x);
+	assert_int_equal(rt_pose_align(&rig, (const double(*)[3])p, (const double(*)[3])ya, x), 0);
+	for (int i = 0; i < 5; i++)
+		for (int c = 0; c < 3; c++)
+			assert_float_equal(x[i][c], ya[i][c], 1e-9);
 	rt_rig_free(&rig);
 }
 

@@ -6,7 +6,8 @@
  *
  *   source frame -> FK -> points p -> target distances d (eqs. 1-4)
  *   -> spectral-gradient solve from the previous frame's solution (eq. 5)
- *   -> align (no reflection), place the root, repair mirrored limbs
+ *      with each elbow and knee kept on the source's side (bend_side)
+ *   -> align (no reflection), place the root
  *   -> joint rotations on the target skeleton (rt_pose.h)
  */
 #ifndef RT_RETARGET_H
@@ -32,6 +33,9 @@ typedef struct rt_retarget_opts {
 	int predict;	     /* warm start moved by the source's motion (1) */
 	double contact_gain; /* C in 1 + C exp(-(d/tau / 0.1)^2) (100) */
 	double temporal;     /* mu of the pull towards the prediction (10) */
+	double bend_side;    /* weight of the bend-side term keeping each elbow
+				and knee on the source's side (README "Beyond
+				the paper"; 0: off) */
 	/* Distance input (rt_retarget_distances): a measured pair missing
 	 * from a frame keeps its last value this long, then drops out. */
 	double hold_ms; /* (100) */
@@ -50,7 +54,8 @@ typedef struct rt_frame_stats {
 	double stress; /* eq. 5 at the solution */
 	int converged;
 	int deadline_hit;
-	int flips_repaired; /* torso + limb flips repaired this frame */
+	int flips_repaired; /* torso mirror images repaired this frame (limbs are
+			       kept on their side in the solve) */
 	/* distance input only */
 	int pairs_measured; /* point pairs with a live measurement (fresh or held) */
 	int anchored;	    /* 1: placed in the room by the anchors */
@@ -66,6 +71,7 @@ typedef struct rt_retargeter {
 	double (*p)[3];	 /* np source points of the current frame */
 	double (*p_prev)[3]; /* and of the previous one */
 	double (*x_keep)[3]; /* the warm solution while a cold one is tried */
+	double (*x_pred)[3]; /* a warm frame's start (the mirror test's reference) */
 	double prev_stress;  /* eq. 5 of the previous frame */
 	double (*pos)[3]; /* FK scratch, RT_MAX_JOINTS */
 	double (*end)[3];

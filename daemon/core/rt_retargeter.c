@@ -14,6 +14,10 @@
  * frame was two thirds of the solve time (retarget-bench). */
 #define RT_PRECOND_TOL 0.25
 
+/* The bend-side terms' default weight (rt_retarget.c frame_sides, README
+ * "Beyond the paper": bend sides). */
+#define RT_SIDE_WEIGHT 100.0
+
 void rt_retarget_opts_default(rt_retarget_opts *o)
 {
 	o->method = RT_METHOD_EDM;
@@ -25,6 +29,7 @@ void rt_retarget_opts_default(rt_retarget_opts *o)
 	o->predict = 1;
 	o->contact_gain = 100;
 	o->temporal = 10;
+	o->bend_side = RT_SIDE_WEIGHT;
 	o->hold_ms = 100;
 }
 
@@ -34,6 +39,7 @@ void rt_retarget_opts_paper(rt_retarget_opts *o)
 	o->predict = 0;
 	o->contact_gain = 0;
 	o->temporal = 0;
+	o->bend_side = 0;
 }
 
 int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
@@ -48,19 +54,22 @@ int rt_retargeter_init(rt_retargeter *r, const rt_rig *rig,
 	const rt_retarget_opts *q = &r->opt;
 	if (q->iters < 0 || q->first_iters < 0 || !(q->budget_ms >= 0) ||
 	    !(q->gtol >= 0) || !(q->contact_gain >= 0) || !(q->temporal >= 0) ||
+	    !(q->bend_side >= 0) || !isfinite(q->bend_side) ||
 	    !isfinite(q->budget_ms) || !isfinite(q->contact_gain) || !isfinite(q->temporal) ||
 	    !(q->hold_ms >= 0) || !isfinite(q->hold_ms))
 		return rt_err_set(err, RT_ERR_INVALID,
-				  "invalid retarget options (negative or non-finite iterations, budget, tolerance, contact gain, temporal weight or hold time)");
+				  "invalid retarget options (negative or non-finite iterations, budget, tolerance, contact gain, temporal weight, bend-side weight or hold time)");
 	r->d = calloc((size_t)rig->npairs, sizeof(double));
 	r->wf = calloc((size_t)rig->npairs, sizeof(double));
 	r->x = calloc((size_t)rig->np, sizeof(double[3]));
 	r->p = calloc((size_t)rig->np, sizeof(double[3]));
 	r->p_prev = calloc((size_t)rig->np, sizeof(double[3]));
 	r->x_keep = calloc((size_t)rig->np, sizeof(double[3]));
+	r->x_pred = calloc((size_t)rig->np, sizeof(double[3]));
 	r->pos = calloc(RT_MAX_JOINTS, sizeof(double[3]));
 	r->end = calloc(RT_MAX_JOINTS, sizeof(double[3]));
-	if (!r->d || !r->wf || !r->x || !r->p || !r->p_prev || !r->x_keep || !r->pos || !r->end) {
+	if (!r->d || !r->wf || !r->x || !r->p || !r->p_prev || !r->x_keep || !r->x_pred || !r->pos ||
+	    !r->end) {
 		rt_retargeter_free(r);
 		return rt_err_set(err, RT_ERR_NOMEM, "out of memory for a retargeter");
 	}
@@ -87,6 +96,7 @@ void rt_retargeter_free(rt_retargeter *r)
 	free(r->p);
 	free(r->p_prev);
 	free(r->x_keep);
+	free(r->x_pred);
 	free(r->pos);
 	free(r->end);
 	memset(r, 0, sizeof *r);

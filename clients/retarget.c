@@ -331,16 +331,27 @@ int main(int argc, char **argv)
 	if (rc)
 		return rc;
 
+	/* Everything below is released at "out:", whichever way main ends
+	 * (LeakSanitizer runs on every exit path of the CLI test). */
+	int status = 0;
 	rt_err err;
 	static rt_bvh src;
+	static rt_rig rig;
+	static rt_retargeter rt, rtb;
+	static rt_metrics mq, mb;
+	rt_dist_meas *meas = NULL;
+	double *out = NULL, *base = NULL;
+	rt_frame_stats *fs = NULL;
+	double (*pos)[3] = NULL, (*end)[3] = NULL, (*sp)[3] = NULL, (*op)[3] = NULL;
+	outfile so = {0}, ob = {0};
 	if (rt_bvh_load(o.src, &src, &err)) {
 		fprintf(stderr, "retarget: %s\n", err.msg);
 		return EXIT_BADINPUT;
 	}
 	if (src.nframes < 1) {
 		fprintf(stderr, "retarget: %s: no frames\n", o.src);
-		rt_bvh_free(&src);
-		return EXIT_BADINPUT;
+		status = EXIT_BADINPUT;
+		goto out;
 	}
 
 	static rt_skeleton tgt;
@@ -362,7 +373,6 @@ int main(int argc, char **argv)
 		if (rt_skel_scale_arg(&tgt, o.scales[i], &err) < 0)
 			goto bad_input;
 
-	static rt_rig rig;
 	if (rt_rig_build(&rig, &src.skel, &tgt, map, &err))
 		goto bad_input;
 
@@ -374,7 +384,12 @@ int main(int argc, char **argv)
 		double (*pts)[3] = calloc((size_t)rig.np, sizeof *pts);
 		if (!acc || !pos || !end || !pts) {
 			fprintf(stderr, "retarget: out of memory\n");
-			return 1;
+			free(acc);
+			free(pos);
+			free(end);
+			free(pts);
+			status = 1;
+			goto out;
 		}
 		int used = 0;
 		for (int f = 0; f < src.nframes; f += 1 + src.nframes / 200, used++) {
@@ -402,25 +417,25 @@ int main(int argc, char **argv)
 	const double sigma = o.distances && o.noise_mm > 0 ? o.noise_mm * 1e-3 / o.m_per_unit : 0;
 	rt_suit_rng rng;
 	rt_suit_rng_seed(&rng, o.seed);
-	rt_dist_meas *meas = o.distances ? calloc(RT_SUIT_MAX_MEAS, sizeof *meas) : NULL;
+	meas = o.distances ? calloc(RT_SUIT_MAX_MEAS, sizeof *meas) : NULL;
 
 	const int nf = src.nframes, nsc = src.skel.nchannels, ntc = tgt.nchannels;
-	double *out = calloc((size_t)nf * (size_t)ntc, sizeof(double));
-	double *base = o.report && o.ro.method == RT_METHOD_EDM
+	out = calloc((size_t)nf * (size_t)ntc, sizeof(double));
+	base = o.report && o.ro.method == RT_METHOD_EDM
 			       ? calloc((size_t)ntc, sizeof(double))
 			       : NULL;
-	rt_frame_stats *fs = calloc((size_t)nf, sizeof *fs);
-	double (*pos)[3] = calloc(RT_MAX_JOINTS, sizeof *pos);
-	double (*end)[3] = calloc(RT_MAX_JOINTS, sizeof *end);
-	double (*sp)[3] = calloc((size_t)rig.np, sizeof *sp);
-	double (*op)[3] = calloc((size_t)rig.np, sizeof *op);
+	fs = calloc((size_t)nf, sizeof *fs);
+	pos = calloc(RT_MAX_JOINTS, sizeof *pos);
+	end = calloc(RT_MAX_JOINTS, sizeof *end);
+	sp = calloc((size_t)rig.np, sizeof *sp);
+	op = calloc((size_t)rig.np, sizeof *op);
 	if (!out || !fs || !pos || !end || !sp || !op || (o.report && o.ro.method == RT_METHOD_EDM && !base) ||
 	    (o.distances && !meas)) {
 		fprintf(stderr, "retarget: out of memory\n");
-		return 1;
+		status = 1;
+		goto out;
 	}
 
-	rt_retargeter rt, rtb;
 	if (rt_retargeter_init(&rt, &rig, &o.ro, &err) ||
 	    (o.distances && rt_retargeter_set_anchors(&rt, suit.nanchors,
 						      (const double(*)[3])suit.anchor, &err)))
@@ -430,17 +445,18 @@ int main(int argc, char **argv)
 	if (base && rt_retargeter_init(&rtb, &rig, &bo, &err))
 		goto bad_input;
 
-	rt_metrics mq, mb;
 	if (o.report) {
 		if (rt_metrics_init(&mq, &rig, &err) || (base && rt_metrics_init(&mb, &rig, &err))) {
 			fprintf(stderr, "retarget: %s\n", err.msg);
-			return 1;
+			status = 1;
+			goto out;
 		}
 	}
 
-	outfile so = {0};
-	if (o.stats && outfile_open(&so, "retarget", o.stats))
-		return 1;
+	if (o.stats && outfile_open(&so, "retarget", o.stats)) {
+		status = 1;
+		goto out;
+	}
 
 	int show = !o.quiet && isatty(STDERR_FILENO) && nf >= 200;
 	double solved_bone_max = 0, solved_bone_sum = 0;
@@ -455,13 +471,13 @@ int main(int argc, char **argv)
 			int64_t t = (int64_t)((double)f * src.frame_time * 1e9);
 			if (rt_retarget_distances(&rt, meas, n, t, tf, &fs[f], &err)) {
 				fprintf(stderr, "retarget: %s: frame %ld: %s\n", o.src, f, err.msg);
-				outfile_abort(&so);
-				return EXIT_BADINPUT;
+				status = EXIT_BADINPUT;
+				goto out;
 			}
 		} else if (rt_retarget_frame(&rt, sf, tf, &fs[f])) {
 			fprintf(stderr, "retarget: %s: frame %ld: not finite\n", o.src, f);
-			outfile_abort(&so);
-			return EXIT_BADINPUT;
+			status = EXIT_BADINPUT;
+			goto out;
 		}
 		if (so.f)
 			write_stats_line(so.f, f, &fs[f], &rig,
@@ -495,26 +511,40 @@ int main(int argc, char **argv)
 			progress(f, nf);
 	}
 
-	outfile ob;
-	if (outfile_open(&ob, "retarget", o.out)) {
-		outfile_abort(&so);
-		return 1;
+	/* what the reader would refuse is never written: name it, as bad
+	 * input (it came from the source, the target or the options) */
+	if (rt_bvh_write_check(&tgt, out, nf, src.frame_time, &err)) {
+		fprintf(stderr, "retarget: %s: cannot write the result of %s: %s\n", o.out, o.src,
+			err.msg);
+		status = EXIT_BADINPUT;
+		goto out;
 	}
-	if (rt_bvh_write(ob.f, &tgt, out, nf, src.frame_time)) {
-		fprintf(stderr, "retarget: %s: write failed\n", o.out);
-		outfile_abort(&ob);
-		outfile_abort(&so);
-		return 1;
+	if (outfile_open(&ob, "retarget", o.out)) {
+		status = 1;
+		goto out;
+	}
+	if ((rc = rt_bvh_write(ob.f, &tgt, out, nf, src.frame_time))) {
+		fprintf(stderr, "retarget: %s: write failed: %s\n", o.out,
+			rc == RT_ERR_NOMEM ? "out of memory" : strerror(errno));
+		status = 1;
+		goto out;
 	}
 	if (so.f && outfile_commit(&so)) {
-		outfile_abort(&ob);
-		return 1;
+		status = 1;
+		goto out;
 	}
-	if (outfile_commit(&ob))
-		return 1;
+	if (outfile_commit(&ob)) {
+		status = 1;
+		goto out;
+	}
 
 	if (o.report) {
 		double *t = malloc(sizeof(double) * (size_t)nf);
+		if (!t) {
+			fprintf(stderr, "retarget: out of memory\n");
+			status = 1;
+			goto out;
+		}
 		double iters = 0, stress = 0;
 		long dl = 0, flips = 0;
 		for (long f = 0; f < nf; f++) {
@@ -574,7 +604,9 @@ int main(int argc, char **argv)
 					     o.dropout, o.seed, o.m_per_unit ? o.m_per_unit : 1, &ev,
 					     &err)) {
 				fprintf(stderr, "retarget: %s\n", err.msg);
-				return 1;
+				free(t);
+				status = 1;
+				goto out;
 			}
 			const char *u = o.m_per_unit ? "m" : "units";
 			printf("  distance input                     %d nodes, %d pairs, %d anchors; noise %.1f mm, dropout %.2f\n",
@@ -588,12 +620,13 @@ int main(int argc, char **argv)
 			printf("  mirror images caught               %ld\n", ev.flips);
 		}
 		free(t);
-		rt_metrics_free(&mq);
-		if (base)
-			rt_metrics_free(&mb);
 	}
-	if (base)
-		rt_retargeter_free(&rtb);
+out:
+	outfile_abort(&so); /* no-op once committed */
+	outfile_abort(&ob);
+	rt_metrics_free(&mq);
+	rt_metrics_free(&mb);
+	rt_retargeter_free(&rtb);
 	rt_retargeter_free(&rt);
 	rt_rig_free(&rig);
 	rt_bvh_free(&src);
@@ -605,10 +638,10 @@ int main(int argc, char **argv)
 	free(sp);
 	free(op);
 	free(meas);
-	return 0;
+	return status;
 
 bad_input:
 	fprintf(stderr, "retarget: %s\n", err.msg);
-	rt_bvh_free(&src);
-	return EXIT_BADINPUT;
+	status = EXIT_BADINPUT;
+	goto out;
 }

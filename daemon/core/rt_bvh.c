@@ -211,6 +211,11 @@ static int lx_number(lexer *lx, const tok *t, const char *what, double *out)
 	if (*endp || !isfinite(v))
 		return lx_fail(lx, RT_ERR_PARSE, t->line,
 			       "%s: number out of range: '%s'", what, SHOW(t));
+	if (fabs(v) > RT_BVH_MAX_ABS)
+		return lx_fail(lx, RT_ERR_PARSE, t->line,
+			       "%s: number out of range: '%s' (beyond +-%g, "
+			       "RT_BVH_MAX_ABS)",
+			       what, SHOW(t), RT_BVH_MAX_ABS);
 	*out = v;
 	return 0;
 bad:
@@ -496,6 +501,7 @@ static int parse_motion(lexer *lx, const tok *mkw, rt_bvh *b)
 	char showbuf[64];
 	int nch = b->skel.nchannels, rc, extra_line = 0;
 	long nframes, nlines = 0;
+	size_t want, room, cap;
 	lexer scan;
 	tok t, v;
 
@@ -531,6 +537,13 @@ static int parse_motion(lexer *lx, const tok *mkw, rt_bvh *b)
 		return lx_fail(lx, RT_ERR_PARSE, v.line,
 			       "Frame Time must be positive, found '%s'",
 			       SHOW(&v));
+	if (b->frame_time < RT_BVH_MIN_FRAME_TIME ||
+	    b->frame_time > RT_BVH_MAX_FRAME_TIME)
+		return lx_fail(lx, RT_ERR_PARSE, v.line,
+			       "Frame Time '%s' is out of range (%g to %g "
+			       "seconds)",
+			       SHOW(&v), RT_BVH_MIN_FRAME_TIME,
+			       RT_BVH_MAX_FRAME_TIME);
 
 	/* Count the motion lines before allocating, so a lying "Frames:"
 	 * line costs nothing and a short file gets one clear message. */
@@ -551,16 +564,25 @@ static int parse_motion(lexer *lx, const tok *mkw, rt_bvh *b)
 			       "Frames says %ld but there are %ld motion lines",
 			       nframes, nlines);
 
+	/* What the file can hold bounds what it makes us allocate: a value
+	 * takes at least two bytes (a digit and the space or line end after
+	 * it; the very last one may lack the line end), so a file that
+	 * claims more values than (bytes left + 1) / 2 is wrong somewhere,
+	 * and the parse below finds where before it stores more than that.
+	 * Without this, 2.4 MB of "0" lines under a 768-channel hierarchy
+	 * and "Frames: 1200000" asked for 7.4 GB. */
+	want = (size_t)nframes * (size_t)nch;
+	room = ((size_t)(lx->end - lx->p) + 1) / 2;
+	cap = want < room ? want : room;
 	b->nframes = (int)nframes;
-	if (nframes > 0 && nch > 0) {
-		b->motion = malloc((size_t)nframes * (size_t)nch *
-				   sizeof *b->motion);
+	if (cap > 0) {
+		b->motion = malloc(cap * sizeof *b->motion);
 		if (!b->motion)
 			return lx_fail(lx, RT_ERR_NOMEM, mkw->line,
 				       "out of memory for %ld frames", nframes);
 	}
 	for (long f = 0; f < nframes; f++) {
-		double *row = b->motion ? b->motion + f * nch : NULL;
+		size_t at = (size_t)f * (size_t)nch;
 		int found = 0, line;
 
 		lx_next(lx, &t); /* exists: counted above */
@@ -569,8 +591,10 @@ static int parse_motion(lexer *lx, const tok *mkw, rt_bvh *b)
 			double x;
 			if ((rc = lx_number(lx, &t, "motion", &x)))
 				return rc;
-			if (found < nch)
-				row[found] = x;
+			/* at + found < cap always holds for a row that is
+			 * not too long (see above); the test keeps it so */
+			if (found < nch && at + (size_t)found < cap)
+				b->motion[at + (size_t)found] = x;
 			found++;
 		} while (lx_next_inline(lx, &t));
 		if (found != nch)
@@ -578,6 +602,9 @@ static int parse_motion(lexer *lx, const tok *mkw, rt_bvh *b)
 				       "frame %ld: expected %d values, found %d",
 				       f, nch, found); /* f is 0-based */
 	}
+	if (want > cap) /* cannot happen: every row was complete */
+		return lx_fail(lx, RT_ERR_PARSE, mkw->line,
+			       "motion shorter than its frames");
 	return 0;
 }
 
@@ -814,55 +841,182 @@ static void write_close(FILE *f, int depth)
 	fputs("}\n", f);
 }
 
-static int valid_for_write(const rt_skeleton *s, const double *motion,
-			   int nframes, double frame_time)
+static const char *chan_label(int c)
 {
-	int i, k;
+	return c >= 0 && c < 6 ? chan_names[c] : "?";
+}
 
-	if (s->njoints < 1 || s->njoints > RT_MAX_JOINTS || nframes < 0 ||
-	    !(frame_time > 0) || !isfinite(frame_time) ||
-	    (nframes > 0 && s->nchannels > 0 && !motion))
+/* A joint name the reader gives back unchanged: words of printable bytes
+ * separated by single spaces, the last word not "{" (which would open the
+ * block). */
+static int name_canonical(const char *name)
+{
+	size_t n = strnlen(name, RT_NAME_LEN);
+
+	if (n == 0 || n >= RT_NAME_LEN || name[0] == ' ' || name[n - 1] == ' ')
 		return 0;
-	if (s->joints[0].parent != -1)
-		return 0;
-	for (i = 0; i < s->njoints; i++) {
-		const rt_joint *j = &s->joints[i];
-		if (i > 0 && (j->parent < 0 || j->parent >= i))
+	for (size_t i = 0; i < n; i++) {
+		unsigned char c = (unsigned char)name[i];
+		if (c < 0x20 || c == 0x7f || (c == ' ' && name[i + 1] == ' '))
 			return 0;
-		if (j->nchan < 0 || j->nchan > 6 || j->chan_base < 0 ||
-		    j->chan_base + j->nchan > s->nchannels)
-			return 0;
-		for (k = 0; k < j->nchan; k++)
-			if (j->chan[k] > RT_CH_ZROT)
-				return 0;
 	}
-	/* A NaN would be written as "nan", which no reader accepts. */
-	for (size_t v = 0; v < (size_t)nframes * (size_t)s->nchannels; v++)
-		if (!isfinite(motion[v]))
-			return 0;
+	if (name[n - 1] == '{' && (n == 1 || name[n - 2] == ' '))
+		return 0;
 	return 1;
 }
 
-/* Returns 0, RT_ERR_IO if the stream failed, or RT_ERR_INVALID (nothing
- * written) for a skeleton that is not a single well-ordered tree or for
- * non-finite motion values. */
-int rt_bvh_write(FILE *f, const rt_skeleton *s, const double *motion,
-		 int nframes, double frame_time)
+static int value_ok(double v)
 {
-	int order[RT_MAX_JOINTS], depth[RT_MAX_JOINTS];
-	int n, i, k;
-	locale_t cloc, old;
+	return isfinite(v) && fabs(v) <= RT_BVH_MAX_ABS;
+}
 
-	if (!valid_for_write(s, motion, nframes, frame_time))
-		return RT_ERR_INVALID;
-	n = dfs_order(s, order, depth);
+static int check_skeleton(const rt_skeleton *s, rt_err *err)
+{
+	int i, k;
 
+	if (s->njoints < 1 || s->njoints > RT_MAX_JOINTS)
+		return rt_err_set(err, RT_ERR_INVALID, "%d joints (1 to %d)",
+				  s->njoints, RT_MAX_JOINTS);
+	if (s->joints[0].parent != -1)
+		return rt_err_set(err, RT_ERR_INVALID,
+				  "joint 0 is not the root");
+	for (i = 0; i < s->njoints; i++) {
+		const rt_joint *j = &s->joints[i];
+		if (!name_canonical(j->name))
+			return rt_err_set(err, RT_ERR_INVALID,
+					  "joint %d: name is not a BVH joint "
+					  "name (empty, control characters, "
+					  "leading, trailing or double spaces, "
+					  "or ending in '{')",
+					  i);
+		for (k = 0; k < i; k++)
+			if (!strcmp(s->joints[k].name, j->name))
+				return rt_err_set(err, RT_ERR_INVALID,
+						  "duplicate joint name '%s'",
+						  j->name);
+		if (i > 0 && (j->parent < 0 || j->parent >= i))
+			return rt_err_set(err, RT_ERR_INVALID,
+					  "joint '%s': parent %d is not an "
+					  "earlier joint",
+					  j->name, j->parent);
+		if (j->nchan < 0 || j->nchan > 6 || j->chan_base < 0 ||
+		    j->chan_base + j->nchan > s->nchannels)
+			return rt_err_set(err, RT_ERR_INVALID,
+					  "joint '%s': channels out of range",
+					  j->name);
+		for (k = 0; k < j->nchan; k++) {
+			if (j->chan[k] > RT_CH_ZROT)
+				return rt_err_set(err, RT_ERR_INVALID,
+						  "joint '%s': unknown channel",
+						  j->name);
+			/* the reader refuses a repeated position axis */
+			for (int m = 0; m < k && j->chan[k] <= RT_CH_ZPOS; m++)
+				if (j->chan[m] == j->chan[k])
+					return rt_err_set(err, RT_ERR_INVALID,
+							  "joint '%s': duplicate "
+							  "channel %s",
+							  j->name,
+							  chan_label(j->chan[k]));
+		}
+		for (k = 0; k < 3; k++)
+			if (!value_ok(j->offset[k]) ||
+			    (j->has_end && !value_ok(j->end_offset[k])))
+				return rt_err_set(err, RT_ERR_INVALID,
+						  "joint '%s': OFFSET not finite "
+						  "or beyond +-%g",
+						  j->name, RT_BVH_MAX_ABS);
+	}
+	return 0;
+}
+
+/* The values of one row; f is the frame for messages. */
+static int check_row(const rt_skeleton *s, const double *row, long f,
+		     rt_err *err)
+{
+	for (int i = 0; i < s->njoints; i++) {
+		const rt_joint *j = &s->joints[i];
+		for (int k = 0; k < j->nchan; k++) {
+			double v = row[j->chan_base + k];
+			if (!value_ok(v))
+				return rt_err_set(err, RT_ERR_INVALID,
+						  "frame %ld, joint '%s', %s: "
+						  "%g is %s",
+						  f, j->name,
+						  chan_label(j->chan[k]), v,
+						  isfinite(v) ? "beyond +-1e9 "
+						  "(RT_BVH_MAX_ABS)"
+							      : "not finite");
+		}
+	}
+	return 0;
+}
+
+static int check_time(double frame_time, rt_err *err)
+{
+	if (!(frame_time >= RT_BVH_MIN_FRAME_TIME &&
+	      frame_time <= RT_BVH_MAX_FRAME_TIME))
+		return rt_err_set(err, RT_ERR_INVALID,
+				  "Frame Time %g is out of range (%g to %g "
+				  "seconds)",
+				  frame_time, RT_BVH_MIN_FRAME_TIME,
+				  RT_BVH_MAX_FRAME_TIME);
+	return 0;
+}
+
+int rt_bvh_write_check(const rt_skeleton *s, const double *motion, int nframes,
+		       double frame_time, rt_err *err)
+{
+	rt_err dummy;
+	int rc;
+
+	if (!err)
+		err = &dummy;
+	if ((rc = check_skeleton(s, err)) || (rc = check_time(frame_time, err)))
+		return rc;
+	if (nframes < 0 || nframes > RT_BVH_MAX_FRAMES)
+		return rt_err_set(err, RT_ERR_INVALID,
+				  "%d frames (0 to %d, RT_BVH_MAX_FRAMES)",
+				  nframes, RT_BVH_MAX_FRAMES);
+	if (nframes > 0 && s->nchannels > 0 && !motion)
+		return rt_err_set(err, RT_ERR_INVALID, "no motion");
+	for (long f = 0; f < nframes && s->nchannels > 0; f++)
+		if ((rc = check_row(s, motion + f * s->nchannels, f, err)))
+			return rc;
+	return 0;
+}
+
+/* The shortest %.*g that reads back as exactly v (frame times: once a
+ * file, so the loop's cost does not matter). */
+static void shortest(char *buf, size_t cap, double v, locale_t cloc)
+{
+	for (int p = 1; p <= 17; p++) {
+		snprintf(buf, cap, "%.*g", p, v);
+		if (strtod_l(buf, NULL, cloc) == v)
+			return;
+	}
+}
+
+static int with_c_locale(locale_t *cloc, locale_t *old)
+{
 	/* fprintf's decimal point follows LC_NUMERIC: pin "C" for this
 	 * thread while writing. */
-	cloc = newlocale(LC_NUMERIC_MASK, "C", (locale_t)0);
-	if (cloc == (locale_t)0)
+	*cloc = newlocale(LC_NUMERIC_MASK, "C", (locale_t)0);
+	if (*cloc == (locale_t)0)
 		return RT_ERR_NOMEM;
-	old = uselocale(cloc);
+	*old = uselocale(*cloc);
+	return 0;
+}
+
+static void end_c_locale(locale_t cloc, locale_t old)
+{
+	uselocale(old);
+	freelocale(cloc);
+}
+
+static void write_hierarchy(FILE *f, const rt_skeleton *s, const int *order,
+			    const int *depth, int n)
+{
+	int i, k;
 
 	fputs("HIERARCHY\n", f);
 	for (i = 0; i < n; i++) {
@@ -899,26 +1053,115 @@ int rt_bvh_write(FILE *f, const rt_skeleton *s, const double *motion,
 				write_close(f, k);
 		}
 	}
+}
 
-	fprintf(f, "MOTION\nFrames: %d\nFrame Time: %.7f\n", nframes,
-		frame_time);
-	/* %.6f: what Blender and the CMU conversions use; exact for the
-	 * 4- and 6-decimal CMU data, absolute 5e-7 for everything else. */
-	for (long fr = 0; fr < nframes; fr++) {
-		const double *row = motion + fr * s->nchannels;
-		int first = 1;
-		for (i = 0; i < n; i++) {
-			const rt_joint *j = &s->joints[order[i]];
-			for (k = 0; k < j->nchan; k++) {
-				fprintf(f, first ? "%.6f" : " %.6f",
-					row[j->chan_base + k]);
-				first = 0;
-			}
+/* %.6f: what Blender and the CMU conversions use; exact for the 4- and
+ * 6-decimal CMU data, absolute 5e-7 for everything else; at most 18
+ * characters for |v| <= RT_BVH_MAX_ABS. */
+static void write_row(FILE *f, const rt_skeleton *s, const int *order, int n,
+		      const double *row)
+{
+	int first = 1;
+
+	for (int i = 0; i < n; i++) {
+		const rt_joint *j = &s->joints[order[i]];
+		for (int k = 0; k < j->nchan; k++) {
+			fprintf(f, first ? "%.6f" : " %.6f",
+				row[j->chan_base + k]);
+			first = 0;
 		}
-		fputc('\n', f);
 	}
+	fputc('\n', f);
+}
 
-	uselocale(old);
-	freelocale(cloc);
+int rt_bvh_write(FILE *f, const rt_skeleton *s, const double *motion,
+		 int nframes, double frame_time)
+{
+	int order[RT_MAX_JOINTS], depth[RT_MAX_JOINTS];
+	char ft[40];
+	locale_t cloc, old;
+	int n;
+
+	if (rt_bvh_write_check(s, motion, nframes, frame_time, NULL))
+		return RT_ERR_INVALID;
+	n = dfs_order(s, order, depth);
+	if (with_c_locale(&cloc, &old))
+		return RT_ERR_NOMEM;
+	write_hierarchy(f, s, order, depth, n);
+	shortest(ft, sizeof ft, frame_time, cloc);
+	fprintf(f, "MOTION\nFrames: %d\nFrame Time: %s\n", nframes, ft);
+	for (long fr = 0; fr < nframes; fr++)
+		write_row(f, s, order, n, motion + fr * s->nchannels);
+	end_c_locale(cloc, old);
+	return ferror(f) ? RT_ERR_IO : 0;
+}
+
+int rt_bvh_format_count(char *buf, long nframes)
+{
+	if (nframes < 0 || nframes > RT_BVH_MAX_FRAMES)
+		return -1;
+	snprintf(buf, RT_BVH_COUNT_WIDTH + 1, "%-*ld", RT_BVH_COUNT_WIDTH,
+		 nframes);
+	return 0;
+}
+
+int rt_bvh_format_time(char *buf, double frame_time)
+{
+	char t[40];
+	locale_t cloc, old;
+
+	if (check_time(frame_time, NULL) || with_c_locale(&cloc, &old))
+		return -1;
+	shortest(t, sizeof t, frame_time, cloc);
+	end_c_locale(cloc, old);
+	if (strlen(t) > RT_BVH_TIME_WIDTH)
+		return -1;
+	snprintf(buf, RT_BVH_TIME_WIDTH + 1, "%-*s", RT_BVH_TIME_WIDTH, t);
+	return 0;
+}
+
+int rt_bvh_write_header(FILE *f, const rt_skeleton *s, double frame_time,
+			long *count_at, long *time_at)
+{
+	int order[RT_MAX_JOINTS], depth[RT_MAX_JOINTS];
+	char cnt[RT_BVH_COUNT_WIDTH + 1], ft[RT_BVH_TIME_WIDTH + 1];
+	locale_t cloc, old;
+	long base;
+	int n;
+
+	if (check_skeleton(s, NULL) || rt_bvh_format_time(ft, frame_time) ||
+	    rt_bvh_format_count(cnt, 0))
+		return RT_ERR_INVALID;
+	base = ftell(f);
+	if (base < 0)
+		return RT_ERR_IO;
+	n = dfs_order(s, order, depth);
+	if (with_c_locale(&cloc, &old))
+		return RT_ERR_NOMEM;
+	write_hierarchy(f, s, order, depth, n);
+	fputs("MOTION\nFrames: ", f);
+	*count_at = ftell(f);
+	fprintf(f, "%s\nFrame Time: ", cnt);
+	*time_at = ftell(f);
+	fprintf(f, "%s\n", ft);
+	end_c_locale(cloc, old);
+	if (*count_at < 0 || *time_at < 0)
+		return RT_ERR_IO;
+	return ferror(f) ? RT_ERR_IO : 0;
+}
+
+int rt_bvh_write_frame(FILE *f, const rt_skeleton *s, const double *row)
+{
+	int order[RT_MAX_JOINTS], depth[RT_MAX_JOINTS];
+	locale_t cloc, old;
+	int n;
+
+	if (check_skeleton(s, NULL) || check_row(s, row, 0, NULL))
+		return RT_ERR_INVALID;
+	n = dfs_order(s, order, depth);
+	if (with_c_locale(&cloc, &old))
+		return RT_ERR_NOMEM;
+	write_row(f, s, order, n, row);
+	end_c_locale(cloc, old);
 	return ferror(f) ? RT_ERR_IO : 0;
 }

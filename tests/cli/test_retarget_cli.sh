@@ -177,5 +177,32 @@ expect_bad "bad pairs file" "badpairs.txt:1:" "$src" --distances "@$tmp/badpairs
 printf 'Hips Hips\nnonsense\n' >"$tmp/bad.map"
 expect_bad "malformed map" "bad.map:2:" "$src" --target "$data/cmu-3dsmax_131_01-short.bvh" --map "$tmp/bad.map"
 
+# --- what the reader accepts, the writer writes (issue 19) ------------------
+# Each of these exits after everything is allocated: under the ASan build a
+# leak on the way out (LeakSanitizer) fails them too, as the "frame N: not
+# finite" exit once did (that one can no longer be reached from a file: the
+# reader bounds every value, so forward kinematics stays finite).
+awk -v l=$((head_lines + 4)) 'NR==l{$1="1e122"}1' "$src" >"$tmp/huge.bvh"
+expect_bad "--method rotations: a value beyond 1e9" "huge.bvh:$((head_lines + 4)):.*out of range" \
+  "$tmp/huge.bvh" --method rotations
+sed 's/^Frame Time:.*/Frame Time: 0.00000004/' "$src" >"$tmp/ft.bvh"
+expect_bad "Frame Time below 1e-6 s" "ft.bvh:$((head_lines + 2)):.*Frame Time.*out of range" "$tmp/ft.bvh"
+# LeftFoot's OFFSET at the limit, then --scale makes the target's 1e10
+awk '/OFFSET/{n++; if(n==5){sub(/OFFSET.*/,"OFFSET 0 -1e9 0")}}1' "$src" >"$tmp/off.bvh"
+for m in edm rotations; do
+  expect_bad "--method $m: a result the writer would refuse" \
+    "cannot write the result of .*off.bvh: joint 'LeftFoot': OFFSET" "$tmp/off.bvh" --method $m \
+    --scale 'LeftLeg=10'
+done
+# the limit itself is fine, and what is written reads back
+if "$bin" "$tmp/off.bvh" --method rotations -o "$tmp/lim.bvh" -q && "$bin" "$tmp/lim.bvh" -o "$tmp/lim2.bvh" -q
+then ok "a value at the limit is written and read back"; else ko "a value at the limit is written and read back"; fi
+# an output that cannot be created, after the whole take was retargeted
+"$bin" "$src" -o "$tmp/nodir/out.bvh" -q 2>"$tmp/err"
+rc=$?
+if [ $rc -eq 1 ] && grep -q "nodir/out.bvh" "$tmp/err" && [ "$(wc -l <"$tmp/err")" -eq 1 ]; then
+  ok "unwritable output: exit 1, named"
+else ko "unwritable output: exit $rc: $(head -c 300 "$tmp/err")"; fi
+
 echo "$pass passed, $fail failed"
 [ "$fail" -eq 0 ]

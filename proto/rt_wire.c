@@ -49,6 +49,7 @@ const char *rtw_reject_name(rtw_reject r)
 	case RTW_REJ_EMPTY: return "empty";
 	case RTW_REJ_NONFINITE: return "nonfinite";
 	case RTW_REJ_RANGE: return "range";
+	case RTW_REJ_WIRE: return "wire";
 	case RTW_REJ_COUNT_: break;
 	}
 	return "unknown";
@@ -296,6 +297,99 @@ static rtw_reject check_packet(const rtw_packet *p, size_t len)
 	}
 }
 
+/* ------------------------------------------------------ pre-scan */
+
+/* A varint of at most max bytes at *p (before end): its value, or -1 if it
+ * does not end within max bytes or before end. */
+static int read_varint(const uint8_t **p, const uint8_t *end, unsigned max, uint64_t *v)
+{
+	uint64_t x = 0;
+
+	for (unsigned i = 0; i < max; i++) {
+		if (*p >= end)
+			return -1;
+		uint8_t b = *(*p)++;
+		x |= (uint64_t)(b & 0x7f) << (7 * i);
+		if (!(b & 0x80)) {
+			*v = x;
+			return (int)i + 1;
+		}
+	}
+	return -1;
+}
+
+/* Types protobuf-c takes packed when they come length-delimited. */
+static int packable(ProtobufCType t)
+{
+	return t != PROTOBUF_C_TYPE_STRING && t != PROTOBUF_C_TYPE_BYTES &&
+	       t != PROTOBUF_C_TYPE_MESSAGE;
+}
+
+/* Our schema nests three deep (Packet > Announce > Joint); the bound only
+ * matters for a descriptor that could recurse. */
+#define PRESCAN_DEPTH 8
+
+static rtw_reject prescan(const ProtobufCMessageDescriptor *desc, const uint8_t *p,
+			  const uint8_t *end, int depth)
+{
+	while (p < end) {
+		const uint8_t *at = p;
+		uint64_t tag, n;
+		/* a tag of 5 bytes or more is refused whatever it says:
+		 * protobuf-c shifts its 5th byte as an int past bit 31 */
+		if (read_varint(&p, end, 4, &tag) < 0)
+			return p - at >= 4 && p < end ? RTW_REJ_WIRE : RTW_REJ_MALFORMED;
+		uint32_t field = (uint32_t)(tag >> 3);
+		if (field == 0)
+			return RTW_REJ_MALFORMED;
+		switch (tag & 7) {
+		case 0: /* varint: protobuf-c reads at most 10 bytes */
+			if (read_varint(&p, end, 10, &n) < 0)
+				return RTW_REJ_MALFORMED;
+			break;
+		case 1: /* 64-bit */
+			if (end - p < 8)
+				return RTW_REJ_MALFORMED;
+			p += 8;
+			break;
+		case 5: /* 32-bit */
+			if (end - p < 4)
+				return RTW_REJ_MALFORMED;
+			p += 4;
+			break;
+		case 2: { /* length-delimited: a 5-byte length at most */
+			if (read_varint(&p, end, 5, &n) < 0 || n > (uint64_t)(end - p))
+				return RTW_REJ_MALFORMED;
+			const ProtobufCFieldDescriptor *f =
+				protobuf_c_message_descriptor_get_field(desc, field);
+			if (f && f->label == PROTOBUF_C_LABEL_REPEATED && packable(f->type) &&
+			    n == 0)
+				return RTW_REJ_WIRE; /* an empty packed field */
+			if (f && f->type == PROTOBUF_C_TYPE_MESSAGE) {
+				if (depth >= PRESCAN_DEPTH)
+					return RTW_REJ_MALFORMED;
+				rtw_reject r = prescan(f->descriptor, p, p + n, depth + 1);
+				if (r)
+					return r;
+			}
+			p += n;
+			break;
+		}
+		default: /* groups (3, 4) and 6, 7: not in proto3, refused by
+			  * protobuf-c */
+			return RTW_REJ_MALFORMED;
+		}
+	}
+	return RTW_OK;
+}
+
+rtw_reject rtw_prescan(const uint8_t *data, size_t len)
+{
+	if (!data)
+		return RTW_REJ_SIZE;
+	return prescan(&retargetd__v1__packet__descriptor, data, data + len, 0);
+}
+
 rtw_reject rtw_decode(rtw_arena *a, const uint8_t *data, size_t len, rtw_packet **out)
 {
 	ProtobufCAllocator al = {arena_alloc, arena_free, a};
@@ -307,6 +401,9 @@ rtw_reject rtw_decode(rtw_arena *a, const uint8_t *data, size_t len, rtw_packet 
 		return RTW_REJ_SIZE;
 	a->used = 0;
 	a->exhausted = 0;
+	/* what protobuf-c must not see (rtw_prescan) */
+	if ((r = rtw_prescan(data, len)))
+		return r;
 	p = retargetd__v1__packet__unpack(&al, len, data);
 	if (!p)
 		return RTW_REJ_MALFORMED;

@@ -49,10 +49,22 @@ typedef enum rtw_reject {
 	RTW_REJ_EMPTY,     /* no body */
 	RTW_REJ_NONFINITE, /* NaN or Inf in a float */
 	RTW_REJ_RANGE,     /* counts / indices out of range, names too long */
+	RTW_REJ_WIRE,      /* wire format protobuf-c is never given (PROTOCOL.md
+			    * "Validation"): a field tag longer than 4 bytes,
+			    * an empty packed field */
 	RTW_REJ_COUNT_     /* number of reasons */
 } rtw_reject;
 
 const char *rtw_reject_name(rtw_reject r);
+
+/* The wire-format pre-scan rtw_decode runs before protobuf-c sees a
+ * datagram: RTW_OK, RTW_REJ_WIRE for what protobuf-c 1.4.1 would parse
+ * with undefined behaviour (a 5-byte tag varint: a signed shift overflow
+ * in parse_tag_and_wiretype; an empty packed repeated field: memcpy to
+ * NULL in parse_packed_repeated_member), or RTW_REJ_MALFORMED for bytes
+ * that are not protobuf at all (protobuf-c refuses those too). It walks
+ * nested messages through the generated descriptors. */
+rtw_reject rtw_prescan(const uint8_t *data, size_t len);
 
 /* Unpack and validate one datagram into the arena (reset first). On
  * success *out points into the arena and RTW_OK is returned. Validation

@@ -900,6 +900,9 @@ static void test_reject_bytes(void **state)
 	/* garbage */
 	for (int i = 0; i < 64; i++)
 		buf[i] = (uint8_t)(0xff - i);
+	/* (ff fe fd fc fb starts with a 5-byte tag: the pre-scan's "wire") */
+	assert_int_equal(rtw_decode(&arena, buf, 64, &p), RTW_REJ_WIRE);
+	buf[3] = 0x7c; /* a 4-byte tag of wire type 7: not protobuf */
 	assert_int_equal(rtw_decode(&arena, buf, 64, &p), RTW_REJ_MALFORMED);
 	buf[0] = 0x07; /* wire type 7 does not exist */
 	assert_int_equal(rtw_decode(&arena, buf, 1, &p), RTW_REJ_MALFORMED);

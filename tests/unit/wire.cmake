@@ -27,3 +27,8 @@ if(TARGET retargetd)
             ${RT_TEST_DATA}/cmu-mb_13_29-short.bvh)
   set_tests_properties(client_tools PROPERTIES TIMEOUT 60)
 endif()
+
+# The wire-format pre-scan in front of protobuf-c (issue 19): the bytes of
+# the two protobuf-c findings are refused as "wire".
+rt_add_test(test_wire_prescan ${CMAKE_CURRENT_LIST_DIR}/test_wire_prescan.c)
+target_link_libraries(test_wire_prescan PRIVATE rtwire)

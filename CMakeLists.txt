@@ -16,6 +16,27 @@ if(RT_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
+# Fuzz targets (tests/fuzz, issue 19): a tree of its own, built with clang
+# and libFuzzer, that holds only the parsers' libraries and the targets:
+#   CC=clang cmake -S . -B build-fuzz -DRT_FUZZ=ON && cmake --build build-fuzz
+option(RT_FUZZ "Build only the libFuzzer targets (needs CC=clang)" OFF)
+if(RT_FUZZ)
+  if(NOT CMAKE_C_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "RT_FUZZ needs clang (CC=clang), not ${CMAKE_C_COMPILER_ID}")
+  endif()
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=all
+                      -fno-omit-frame-pointer -g
+                      # clang notes the AVX-512 helpers of rt_solver.c change the ABI:
+                      # they are static and never cross a call boundary
+                      -Wno-psabi)
+  add_link_options(-fsanitize=address,undefined)
+  find_package(PkgConfig REQUIRED)
+  add_subdirectory(daemon/core)
+  add_subdirectory(proto)
+  add_subdirectory(tests/fuzz)
+  return()
+endif()
+
 # A system service: by default installed under /usr (units, /etc and /lib as
 # Debian lays them out; retargetd.service runs /usr/sbin/retargetd) and
 # packaged the same way by cpack. -DCMAKE_INSTALL_PREFIX=DIR (or

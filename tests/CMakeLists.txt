@@ -12,7 +12,8 @@ function(rt_add_test name)
   target_compile_definitions(${name} PRIVATE
     RT_TEST_DATA="${RT_TEST_DATA}" RT_SHARED_MOCAP="${RT_SHARED_MOCAP}")
   add_test(NAME ${name} COMMAND ${name})
-  set_tests_properties(${name} PROPERTIES SKIP_RETURN_CODE 77)
+  # label "unit": what tests/valgrind-unit runs under memcheck
+  set_tests_properties(${name} PROPERTIES SKIP_RETURN_CODE 77 LABELS unit)
 endfunction()
 
 add_subdirectory(unit)

@@ -39,7 +39,7 @@ add_executable(retarget-send retarget-send.c)
 target_link_libraries(retarget-send PRIVATE rtclient retarget)
 target_compile_definitions(retarget-send PRIVATE RT_VERSION="${PROJECT_VERSION}")
 
-add_executable(retarget-sub retarget-sub.c outfile.c)
+add_executable(retarget-sub retarget-sub.c outfile.c recfile.c)
 target_link_libraries(retarget-sub PRIVATE rtclient retarget)
 target_compile_definitions(retarget-sub PRIVATE RT_VERSION="${PROJECT_VERSION}")
 

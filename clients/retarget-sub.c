@@ -9,8 +9,10 @@
  * skeleton the daemon announced (its joints, offsets, channel layout and
  * End Sites; root position from the pose's root, rotations to Euler angles
  * in each joint's channel order); --jsonl one JSON object per pose. Both
- * are written to a temporary name and renamed when the run ends: after
- * --count poses, --timeout seconds without a pose, or SIGINT / SIGTERM.
+ * are written as the poses come to OUT.partial (synced every second; see
+ * recfile.h) and renamed to OUT when the run ends: after --count poses,
+ * --timeout seconds without a pose, or SIGINT / SIGTERM. After a crash,
+ * --recover OUT.partial makes OUT of what was written.
  *
  * Exit status: 0 done, 2 bad input, 1 failure (no daemon answer or pose
  * before --timeout, refused by the daemon, files not written).
@@ -25,7 +27,7 @@
 #include <string.h>
 #include <unistd.h>
 
-#include "outfile.h"
+#include "recfile.h"
 #include "rt_bvh.h"
 #include "rt_math.h"
 #include "rtc.h"
@@ -53,11 +55,15 @@ static const char usage_text[] =
 	"  -c, --content C        rotations, positions or both (default both; --record\n"
 	"                         needs rotations)\n"
 	"  -q, --quiet            no status line or summary\n"
+	"      --recover FILE     after a crash: make OUT of OUT.partial (every\n"
+	"                         complete frame or line), then remove OUT.partial\n"
 	"  -h, --help             this help\n"
 	"  -V, --version          print the version\n"
 	"\n"
-	"Files are written to a temporary name and renamed at the end (after --count\n"
-	"poses, --timeout, SIGINT or SIGTERM). Latency is publish -> receipt on this\n"
+	"Files are written as the poses come to OUT.partial (synced to disk every\n"
+	"second) and renamed to OUT at the end (after --count poses, --timeout, SIGINT\n"
+	"or SIGTERM); after a crash or power loss, --recover OUT.partial keeps all but\n"
+	"the last second at most. Latency is publish -> receipt on this\n"
 	"host's CLOCK_MONOTONIC (the daemon must run on the same host).\n"
 	"Exit status: 0 done, 2 bad input, 1 failure (nothing received before\n"
 	"--timeout, refused by the daemon, files not written).\n";
@@ -67,7 +73,7 @@ typedef struct opts {
 	int port;
 	const char *streams[32];
 	int nstreams;
-	const char *record, *jsonl;
+	const char *record, *jsonl, *recover;
 	long count;
 	double timeout;
 	unsigned content;
@@ -103,6 +109,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"quiet", no_argument, 0, 'q'},
 		{"help", no_argument, 0, 'h'},
 		{"version", no_argument, 0, 'V'},
+		{"recover", required_argument, 0, 'R'},
 		{0, 0, 0, 0},
 	};
 	rtc_err err;
@@ -164,6 +171,7 @@ static int parse_args(int argc, char **argv, opts *o)
 					   optarg);
 			break;
 		case 'q': o->quiet = 1; break;
+		case 'R': o->recover = optarg; break;
 		case 'h': fputs(usage_text, stdout); exit(0);
 		case 'V': printf("retarget-sub (retargetd) %s\n", RT_VERSION); exit(0);
 		case ':': return bad("option '%s' needs an argument", argv[optind - 1]);
@@ -172,6 +180,8 @@ static int parse_args(int argc, char **argv, opts *o)
 	}
 	if (optind < argc)
 		return bad("unexpected argument '%s'", argv[optind]);
+	if (o->recover && (o->record || o->jsonl))
+		return bad("%s--recover takes no --record / --jsonl", "");
 	if (o->record && o->content == RTC_CONTENT_POSITIONS)
 		return bad("%s--record needs rotations: use --content rotations or both", "");
 	if (o->record && o->jsonl && !strcmp(o->record, o->jsonl))
@@ -186,11 +196,13 @@ typedef struct recording {
 	uint32_t hash;
 	int have_skel;
 	rt_skeleton skel;
-	double frame_time;
-	double *motion;
-	long nframes, cap;
-	long skipped_no_target, skipped_other_skel;
+	double frame_time;    /* the target's, or 0: estimated from the clocks */
+	double row[RT_MAX_JOINTS * 6];
+	long nframes;
+	long count_at, time_at; /* the header's patched fields */
+	long skipped_no_target, skipped_other_skel, skipped_range;
 	int64_t first_capture, last_capture;
+	int failed;           /* the skeleton cannot be written: why said */
 } recording;
 
 /* The target skeleton as an rt_skeleton: position channels (X Y Z) first
@@ -224,8 +236,44 @@ static void skeleton_from_target(rt_skeleton *s, const rtc_target *t)
 	s->nchannels = base;
 }
 
-static int record_pose(recording *r, const rtc_pose *p)
+/* The Frame Time to write: the target's, else estimated from the capture
+ * clocks of the frames so far, else 1/120 s. */
+static double record_frame_time(const recording *r)
 {
+	double ft = r->frame_time;
+	if (!(ft >= RT_BVH_MIN_FRAME_TIME && ft <= RT_BVH_MAX_FRAME_TIME) && r->nframes > 1 &&
+	    r->last_capture > r->first_capture)
+		ft = (double)(r->last_capture - r->first_capture) / 1e9 / (double)(r->nframes - 1);
+	if (!(ft >= RT_BVH_MIN_FRAME_TIME && ft <= RT_BVH_MAX_FRAME_TIME))
+		ft = 1.0 / 120;
+	return ft;
+}
+
+/* The header's count and Frame Time made true for what was written, then
+ * (once a second, or forced) synced to disk. */
+static int record_sync(recording *r, recfile *f, int64_t now, int force)
+{
+	if (r->have_skel && !r->failed) {
+		char cnt[RT_BVH_COUNT_WIDTH + 1], ft[RT_BVH_TIME_WIDTH + 1];
+		if (!force && now - f->last_sync_ns < RECFILE_SYNC_NS)
+			return 0;
+		if (rt_bvh_format_count(cnt, r->nframes) ||
+		    rt_bvh_format_time(ft, record_frame_time(r)) ||
+		    recfile_patch(f, r->count_at, cnt, RT_BVH_COUNT_WIDTH) ||
+		    recfile_patch(f, r->time_at, ft, RT_BVH_TIME_WIDTH))
+			return -1;
+	}
+	return recfile_sync(f, now, force);
+}
+
+/* One pose into the BVH: the header first (at the first pose with its
+ * target skeleton), then one frame line, handed to the kernel at once.
+ * Returns 0, 1 when the recording cannot go on (why printed), 2 when the
+ * file is full (RT_BVH_MAX_FRAMES), -1 on a write error. */
+static int record_pose(recording *r, recfile *f, const rtc_pose *p)
+{
+	if (r->failed)
+		return 1;
 	if (!r->have_skel) {
 		if (!p->target) {
 			r->skipped_no_target++;
@@ -235,21 +283,28 @@ static int record_pose(recording *r, const rtc_pose *p)
 		r->hash = p->target->skeleton_hash;
 		r->frame_time = p->target->frame_time;
 		r->have_skel = 1;
+		rt_err err;
+		if (rt_bvh_write_check(&r->skel, NULL, 0, record_frame_time(r), &err)) {
+			fprintf(stderr, "retarget-sub: %s: cannot record the target skeleton of '%s' "
+				"as BVH: %s\n", f->path, r->stream, err.msg);
+			r->failed = 1;
+			return 1;
+		}
+		int rc = rt_bvh_write_header(f->f, &r->skel, record_frame_time(r), &r->count_at,
+					     &r->time_at);
+		if (rc || recfile_flush(f))
+			return -1;
 	}
 	if (p->skeleton_hash != r->hash || p->njoints != r->skel.njoints || !p->rotations) {
 		r->skipped_other_skel++;
 		return 0;
 	}
-	if (r->nframes == r->cap) {
-		long cap = r->cap ? 2 * r->cap : 1024;
-		double *m = realloc(r->motion, sizeof(double) * (size_t)cap *
-						       (size_t)(r->skel.nchannels ? r->skel.nchannels : 1));
-		if (!m)
-			return -1;
-		r->motion = m;
-		r->cap = cap;
+	if (r->nframes >= RT_BVH_MAX_FRAMES) {
+		fprintf(stderr, "retarget-sub: %s: %d frames, the most a BVH may hold "
+			"(RT_BVH_MAX_FRAMES): recording stopped\n", f->path, RT_BVH_MAX_FRAMES);
+		return 2;
 	}
-	double *row = r->motion + (size_t)r->nframes * (size_t)r->skel.nchannels;
+	double *row = r->row;
 	for (int j = 0; j < r->skel.njoints; j++) {
 		const rt_joint *J = &r->skel.joints[j];
 		double q[4] = {p->rotations[j][0], p->rotations[j][1], p->rotations[j][2],
@@ -262,6 +317,13 @@ static int record_pose(recording *r, const rtc_pose *p)
 							       : J->offset[J->chan[k]];
 		rt_joint_set_rotation(J, q, row);
 	}
+	int rc = rt_bvh_write_frame(f->f, &r->skel, row);
+	if (rc == RT_ERR_INVALID) { /* a root beyond 1e9 units: not a BVH value */
+		r->skipped_range++;
+		return 0;
+	}
+	if (rc || recfile_flush(f))
+		return -1;
 	if (!r->nframes)
 		r->first_capture = p->capture_ns;
 	r->last_capture = p->capture_ns;
@@ -376,11 +438,14 @@ int main(int argc, char **argv)
 	if (rc)
 		return rc;
 
-	outfile ob = {0}, oj = {0};
-	if (o.record && outfile_open(&ob, "retarget-sub", o.record))
+	if (o.recover)
+		return recfile_recover("retarget-sub", o.recover, NULL);
+
+	recfile ob = {0}, oj = {0};
+	if (o.record && recfile_open(&ob, "retarget-sub", o.record))
 		return 1;
-	if (o.jsonl && outfile_open(&oj, "retarget-sub", o.jsonl)) {
-		outfile_abort(&ob);
+	if (o.jsonl && recfile_open(&oj, "retarget-sub", o.jsonl)) {
+		recfile_abort(&ob);
 		return 1;
 	}
 
@@ -389,8 +454,8 @@ int main(int argc, char **argv)
 	if ((rc = rtc_subscriber_open(&sub, o.host, o.port, o.streams, o.nstreams, o.content,
 				      &err))) {
 		fprintf(stderr, "retarget-sub: %s\n", err.msg);
-		outfile_abort(&ob);
-		outfile_abort(&oj);
+		recfile_abort(&ob);
+		recfile_abort(&oj);
 		return rc == RTC_ERR_INVALID || rc == RTC_ERR_LIMIT || rc == RTC_ERR_RESOLVE
 			       ? EXIT_BADINPUT
 			       : 1;
@@ -469,8 +534,13 @@ int main(int argc, char **argv)
 				e2e_ok = 0; /* not this host's monotonic clock */
 			else
 				lat_add(&l_e2e, e2e);
-			if (oj.f)
+			if (oj.f) {
 				write_json(oj.f, p);
+				if (recfile_flush(&oj)) {
+					status = 1;
+					break;
+				}
+			}
 			if (ob.f) {
 				if (!rec.stream[0]) {
 					snprintf(rec.stream, sizeof rec.stream, "%s", p->stream);
@@ -478,8 +548,15 @@ int main(int argc, char **argv)
 						fprintf(stderr, "%sretarget-sub: recording stream '%s'\n",
 							show ? "\n" : "", rec.stream);
 				}
-				if (!strcmp(rec.stream, p->stream) && record_pose(&rec, p)) {
-					fprintf(stderr, "retarget-sub: out of memory\n");
+				int r = strcmp(rec.stream, p->stream) ? 0 : record_pose(&rec, &ob, p);
+				if (r == 2) {
+					why = "full";
+					break;
+				}
+				if (r) {
+					if (r < 0)
+						fprintf(stderr, "retarget-sub: %s: write failed: %s\n",
+							o.record, strerror(ob.err ? ob.err : errno));
 					status = 1;
 					break;
 				}
@@ -490,6 +567,13 @@ int main(int argc, char **argv)
 			}
 		}
 		now = rtc_now_ns();
+		/* once a second: the BVH header made true, both files synced */
+		if ((ob.f && record_sync(&rec, &ob, now, 0)) || (oj.f && recfile_sync(&oj, now, 0))) {
+			fprintf(stderr, "%sretarget-sub: write failed: %s\n", show ? "\n" : "",
+				strerror(ob.err ? ob.err : oj.err));
+			status = 1;
+			break;
+		}
 		if (show && now >= next_status) {
 			rtc_subscriber_stats st;
 			rtc_subscriber_get_stats(sub, &st);
@@ -524,28 +608,21 @@ int main(int argc, char **argv)
 	}
 	/* the files */
 	if (oj.f) {
-		if (poses && outfile_commit(&oj))
+		if (poses && recfile_commit(&oj))
 			status = 1;
 		else if (!poses)
-			outfile_abort(&oj);
+			recfile_abort(&oj);
 	}
 	if (ob.f) {
 		if (rec.nframes > 0) {
-			double ft = rec.frame_time;
-			if (!(ft > 0) && rec.nframes > 1 && rec.last_capture > rec.first_capture)
-				ft = (double)(rec.last_capture - rec.first_capture) / 1e9 /
-				     (double)(rec.nframes - 1);
-			if (!(ft > 0))
-				ft = 1.0 / 120;
-			if (rt_bvh_write(ob.f, &rec.skel, rec.motion, (int)rec.nframes, ft)) {
-				fprintf(stderr, "retarget-sub: %s: write failed\n", o.record);
-				outfile_abort(&ob);
-				status = 1;
-			} else if (outfile_commit(&ob)) {
+			/* the count and Frame Time made final, synced, renamed */
+			if (record_sync(&rec, &ob, rtc_now_ns(), 1) || recfile_commit(&ob)) {
+				if (ob.f) /* record_sync failed: commit reports it */
+					recfile_commit(&ob);
 				status = 1;
 			}
 		} else {
-			outfile_abort(&ob);
+			recfile_abort(&ob);
 			if (poses) {
 				fprintf(stderr,
 					"retarget-sub: %s: not written: no pose of stream '%s' with its "
@@ -571,15 +648,17 @@ int main(int argc, char **argv)
 			(unsigned long long)st.lost, (unsigned long long)st.late,
 			(unsigned long long)st.incomplete);
 		if (o.record && rec.nframes)
-			fprintf(stderr, "retarget-sub: %s: %ld frames of '%s' (%d joints)%s\n",
+			fprintf(stderr, "retarget-sub: %s: %ld frames of '%s' (%d joints)%s%s\n",
 				o.record, rec.nframes, rec.stream, rec.skel.njoints,
 				rec.skipped_no_target || rec.skipped_other_skel
 					? " (some poses skipped: no or another target skeleton)"
-					: "");
+					: "",
+				rec.skipped_range ? " (some poses skipped: a root position beyond "
+						    "the BVH range, 1e9)"
+						  : "");
 		if (o.jsonl && poses)
 			fprintf(stderr, "retarget-sub: %s: %ld poses\n", o.jsonl, poses);
 	}
-	free(rec.motion);
 	free(l_pub.hist);
 	free(l_e2e.hist);
 	return status;

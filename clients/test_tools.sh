@@ -63,7 +63,8 @@ rc=$?
 n=$(wc -l <"$tmp/out.jsonl" 2>/dev/null || echo 0)
 # all 120 on an idle machine; a loaded one may drop a few as overrun
 [ "$n" -ge 100 ] && [ "$n" -le 120 ] || fail "JSON lines: $n, not about 120"
-grep -q "^Frames: $n\$" "$tmp/out.bvh" || fail "BVH: no 'Frames: $n'"
+# (the count is padded with spaces: it was patched in place while recording)
+grep -Eq "^Frames: $n *\$" "$tmp/out.bvh" || fail "BVH: no 'Frames: $n'"
 grep -q "^ROOT Hips" "$tmp/out.bvh" || fail "BVH: no ROOT Hips"
 grep -q "End Site" "$tmp/out.bvh" || fail "BVH: no End Sites"
 "$py" - "$tmp/out.jsonl" <<'PY' || fail "JSON lines do not parse"

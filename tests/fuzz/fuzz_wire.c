@@ -3,8 +3,8 @@
  * the daemon's streams and libretarget-client both use).
  *
  * The input is a sequence of datagrams, each preceded by a 2-byte
- * little-endian length (see tests/fuzz/README.md; the seeds are written by
- * fuzz_seeds). Invariants, any violation aborts:
+ * little-endian length (the seeds are written so by fuzz_seeds), and is
+ * also tried whole as one datagram. Invariants, any violation aborts:
  *  - a datagram rtw_decode accepts passes rtw_prescan, encodes again, and
  *    its encoding decodes (to the same kind);
  *  - the reassemblers (one per kind, fed in order) keep nhave <= njoints <=

@@ -410,6 +410,11 @@ static int parse_joint(lexer *lx, const tok *kw, rt_skeleton *s, int parent)
 	if (len == 0)
 		return lx_fail(lx, RT_ERR_PARSE, kw->line, "%s without a name",
 			       parent < 0 ? "ROOT" : "JOINT");
+	/* "ROOT a { {": a name whose last word is "{" could not be written
+	 * back (it would open the block) */
+	if (name[len - 1] == '{' && (len == 1 || name[len - 2] == ' '))
+		return lx_fail(lx, RT_ERR_PARSE, kw->line,
+			       "joint name '%s' ends in '{'", name);
 	if (rt_skel_find(s, name) >= 0)
 		return lx_fail(lx, RT_ERR_PARSE, kw->line,
 			       "duplicate joint name '%s'", name);

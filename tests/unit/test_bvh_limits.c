@@ -227,6 +227,11 @@ static void test_write_names(void **state)
 	snprintf(b.skel.joints[1].name, RT_NAME_LEN, "Hips");
 	assert_int_equal(rt_bvh_write_check(&b.skel, b.motion, 1, 0.01, &err), RT_ERR_INVALID);
 	assert_non_null(strstr(err.msg, "duplicate joint name 'Hips'"));
+	/* the reader refuses such a name too (found by fuzz_bvh: "ROOT HI\t{\t{"
+	 * was read as "HI {", which the writer cannot write) */
+	parse_bad("HIERARCHY\nROOT HI\t{\t\t\t{\n\tOFFSET 81 194002 0.\n}\nMOTION\nFrames: 0\n"
+		  "Frame Time: 1\n", "t.bvh:2:", "joint name 'HI {' ends in '{'");
+	parse_bad("HIERARCHY\nROOT { {\n OFFSET 0 0 0\n}\n", "t.bvh:2:", "ends in '{'");
 	/* these read back as written */
 	static const char *const kept[] = {"a { b", "{a", "a{", "Left Up Leg", "}"};
 	for (size_t i = 0; i < sizeof kept / sizeof kept[0]; i++) {

@@ -236,6 +236,20 @@ static void skeleton_from_target(rt_skeleton *s, const rtc_target *t)
 	s->nchannels = base;
 }
 
+/* The shortest decimal that reads back as the float f, as a double: a
+ * target's frame time of 0.0083333f is written 0.0083333, not
+ * 0.0083333002403378487. */
+static double float_decimal(float f)
+{
+	char buf[32];
+	for (int p = 1; p <= 9; p++) {
+		snprintf(buf, sizeof buf, "%.*g", p, (double)f);
+		if (strtof(buf, NULL) == f)
+			break;
+	}
+	return strtod(buf, NULL);
+}
+
 /* The Frame Time to write: the target's, else estimated from the capture
  * clocks of the frames so far, else 1/120 s. */
 static double record_frame_time(const recording *r)
@@ -281,7 +295,7 @@ static int record_pose(recording *r, recfile *f, const rtc_pose *p)
 		}
 		skeleton_from_target(&r->skel, p->target);
 		r->hash = p->target->skeleton_hash;
-		r->frame_time = p->target->frame_time;
+		r->frame_time = float_decimal(p->target->frame_time);
 		r->have_skel = 1;
 		rt_err err;
 		if (rt_bvh_write_check(&r->skel, NULL, 0, record_frame_time(r), &err)) {

@@ -2,8 +2,10 @@
 # Crash-safe recording (issue 19): retarget-sub --record / --jsonl killed
 # with SIGKILL in the middle of a take, then `retarget-sub --recover`.
 #
-# The take: a CMU clip looped at its 120 Hz for 600 frames (5 s); the
-# recorder is killed once 240 frames (2 s) are in its BVH. Ten minutes of
+# The take: a CMU clip looped at its 120 Hz; the recorder is killed once
+# 240 frames (2 s of take) are in its BVH, the sender still sending (on a
+# loaded machine the daemon may drop some as overrun: the sender goes on
+# until 240 have arrived, up to 120 s). Ten minutes of
 # take is the same code path (frames go to the file as they come, memory
 # does not grow, the disk sync is once a second), so the test checks the
 # property on a short take: after kill -9 nothing that was written is lost
@@ -38,20 +40,21 @@ sleep 0.3
   >"$tmp/sub.out" 2>"$tmp/sub.err" &
 spid=$!
 sleep 0.5
-"$send" "$bvh" --to "127.0.0.1:$port" --stream crash --loop --count 600 -q &
+"$send" "$bvh" --to "127.0.0.1:$port" --stream crash --loop -q &
 xpid=$!
-# wait (at most 60 s: a loaded machine) for 240 frames in the file
-i=0
-while [ "$(frames_in "$tmp/take.bvh.partial")" -lt 240 ] && [ $i -lt 600 ]; do
+end=$(($(date +%s) + 120))
+while [ "$(frames_in "$tmp/take.bvh.partial")" -lt 240 ] && [ "$(date +%s)" -lt "$end" ]; do
   sleep 0.1
-  i=$((i + 1))
 done
 before=$(frames_in "$tmp/take.bvh.partial")
 kill -9 "$spid"
 wait "$spid" 2>/dev/null
 spid=
+kill "$xpid" 2>/dev/null
+wait "$xpid" 2>/dev/null
+xpid=
 [ "$before" -ge 240 ] && ok "240 frames recorded before the kill ($before)" ||
-  fail "only $before frames after 60 s: $(cat "$tmp/sub.err")"
+  fail "only $before frames after 120 s: $(cat "$tmp/sub.err")"
 [ ! -e "$tmp/take.bvh" ] && [ -e "$tmp/take.bvh.partial" ] && [ -e "$tmp/take.jsonl.partial" ] &&
   ok "after kill -9: OUT.partial files, no OUT" || fail "files after the kill: $(ls "$tmp")"
 # what was on disk at the kill, for the comparison below
@@ -90,7 +93,8 @@ n = int(sys.argv[3])
 k = next(i for i, l in enumerate(killed) if l.startswith("Frame Time:"))
 r = next(i for i, l in enumerate(rec) if l.startswith("Frame Time:"))
 assert killed[:k - 1] == rec[:r - 1], "hierarchy differs"
-assert float(rec[r].split(":")[1]) > 0.008 and float(rec[r].split(":")[1]) < 0.0084, rec[r]
+# the take's own Frame Time, as announced (a float on the wire)
+assert rec[r].rstrip() == "Frame Time: 0.0083333", rec[r]
 assert killed[k + 1:k + 1 + n] == rec[r + 1:r + 1 + n], "frame lines differ"
 # what was cut: nothing, or one torn line at the end
 rest = [l for l in killed[k + 1 + n:] if l]
@@ -126,7 +130,5 @@ rc=$?
 "$sub" --recover "$tmp/missing.partial" 2>"$tmp/err"
 [ $? -eq 2 ] && ok "missing file: exit 2" || fail "missing: $(cat "$tmp/err")"
 
-wait "$xpid" 2>/dev/null
-xpid=
 [ "$fails" -eq 0 ] && echo ok
 exit "$fails"

@@ -31,7 +31,7 @@ if(TARGET retargetd)
     COMMAND ${PROJECT_SOURCE_DIR}/clients/test_record_crash.sh $<TARGET_FILE:retargetd>
             $<TARGET_FILE:retarget-send> $<TARGET_FILE:retarget-sub> $<TARGET_FILE:retarget-tool>
             ${RT_TEST_DATA}/cmu-mb_13_29-short.bvh)
-  set_tests_properties(record_crash PROPERTIES TIMEOUT 120)
+  set_tests_properties(record_crash PROPERTIES TIMEOUT 300)
 endif()
 
 # The wire-format pre-scan in front of protobuf-c (issue 19): the bytes of

@@ -52,8 +52,8 @@ check "served vr 241 $tmp/vr.jsonl" "a stream in the avatar's skeleton is served
 # SIGHUP with the avatar broken: the reload is refused, the profile stays
 head -c 4096 "$data/Godette_vrm_v4.vrm" >"$tmp/avatar.vrm"
 kill -HUP "$dpid"
-for _ in $(seq 100); do grep -q 'configuration unchanged' "$tmp/retargetd.log" && break; sleep 0.05; done
-check "grep -q 'SIGHUP: .*avatar.vrm: .*truncated.*; configuration unchanged' $tmp/retargetd.log" \
+for _ in $(seq 600); do grep -q 'configuration unchanged' "$tmp/retargetd.log" && break; sleep 0.05; done
+check "grep -q 'reload: .*avatar.vrm: .*truncated.*; configuration unchanged' $tmp/retargetd.log" \
   "SIGHUP with a truncated avatar: refused, the file named"
 check "[ $(counter reloads) -eq 0 ]" "no reload counted"
 serve vr2

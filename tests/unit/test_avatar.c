@@ -699,10 +699,11 @@ static void test_rest_not_tpose(void **state)
 			}
 		print_message("%s: avatar joints, arms-down rest vs T-pose rest: worst %.3g m\n",
 			      m ? "rotations" : "edm", worst);
-		/* measured: rotations 6e-16 m; edm 1.2e-5 m (the hand-tip
+		/* measured: rotations 6e-15 m; edm 4.4e-7 m (the hand-tip
 		 * points hang on the hand's twist, which a shortest-arc rest
-		 * alignment sets a little differently for the two rests) */
-		assert_true(worst < 1e-4);
+		 * alignment sets a little differently for the two rests: the
+		 * solve starts from a slightly different place) */
+		assert_true(worst < 1e-5);
 		free(ot);
 		free(od);
 	}

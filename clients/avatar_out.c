@@ -12,13 +12,15 @@
 #include "rt_math.h"
 
 int avatar_target_load(avatar_target *av, const rt_skeleton *src, const char *src_name,
-		       const char *path, const char *map_path, rt_skeleton *tgt,
-		       int map[RT_MAX_JOINTS], rt_err *err)
+		       const char *path, const char *map_path, const char *node_map_path,
+		       rt_skeleton *tgt, int map[RT_MAX_JOINTS], rt_err *err)
 {
-	int rc = rt_avatar_load(path, &av->a, err);
-	if (rc)
+	static rt_namemap nm, tm;
+	int rc;
+	if (node_map_path && (rc = rt_namemap_load(node_map_path, &tm, err)))
 		return rc;
-	static rt_namemap nm;
+	if ((rc = rt_avatar_load_map(path, node_map_path ? &tm : NULL, &av->a, err)))
+		return rc;
 	if (map_path && (rc = rt_namemap_load(map_path, &nm, err)))
 		return rc;
 	if ((rc = rt_humanoid_guess(src, map_path ? &nm : NULL, src_name, &av->hm, err)))

@@ -20,12 +20,13 @@ typedef struct avatar_target {
 	rt_avatar_rig ar;
 } avatar_target;
 
-/* Load the avatar at path, map the source skeleton src onto its humanoid
+/* Load the avatar at path (node_map_path: an optional "NODE BONE" file
+ * for a plain glTF), map the source skeleton src onto its humanoid
  * (map_path: an optional "SOURCE BONE" file) and build the rig's target
  * tgt with the identity joint map. */
 int avatar_target_load(avatar_target *av, const rt_skeleton *src, const char *src_name,
-		       const char *path, const char *map_path, rt_skeleton *tgt,
-		       int map[RT_MAX_JOINTS], rt_err *err);
+		       const char *path, const char *map_path, const char *node_map_path,
+		       rt_skeleton *tgt, int map[RT_MAX_JOINTS], rt_err *err);
 
 /* What --print-map shows: the family, each bone and its source joint. */
 void avatar_print_map(const avatar_target *av, const rt_skeleton *src, FILE *f);

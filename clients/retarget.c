@@ -45,6 +45,8 @@ static const char usage_text[] =
 	"  -m, --map MAP          joint-name map, one 'SOURCE TARGET' per line; for an\n"
 	"                         avatar 'SOURCE BONE' (VRM bone names; SOURCE '-'\n"
 	"                         drops the bone), overriding or completing the guess\n"
+	"      --target-map FILE  for a plain glTF: 'NODE BONE' lines naming which\n"
+	"                         nodes are which VRM bones (completing the guess)\n"
 	"      --print-map        print which source joint drives which avatar bone\n"
 	"                         and exit\n"
 	"  -s, --scale NAME=F     multiply the length of every bone leaving joint\n"
@@ -96,7 +98,7 @@ static const char usage_text[] =
 	"(default: the best this CPU has; the portable one solves to the same result).\n";
 
 typedef struct opts {
-	const char *src, *out, *target, *map, *stats;
+	const char *src, *out, *target, *map, *stats, *target_map;
 	const char *scales[RT_MAX_JOINTS];
 	int nscales;
 	int report, quiet, print_map;
@@ -130,7 +132,7 @@ static int parse_args(int argc, char **argv, opts *o)
 {
 	enum { O_METHOD = 256, O_ITERS, O_FIRST, O_BUDGET, O_STATS, O_REPORT, O_PAPER,
 	       O_DIST, O_UNITS, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED, O_HOLD,
-	       O_FORMAT, O_PRINT_MAP };
+	       O_FORMAT, O_PRINT_MAP, O_TARGET_MAP };
 	static const struct option lo[] = {
 		{"output", required_argument, 0, 'o'},
 		{"target", required_argument, 0, 't'},
@@ -152,6 +154,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"hold-ms", required_argument, 0, O_HOLD},
 		{"format", required_argument, 0, O_FORMAT},
 		{"print-map", no_argument, 0, O_PRINT_MAP},
+		{"target-map", required_argument, 0, O_TARGET_MAP},
 		{"quiet", no_argument, 0, 'q'},
 		{"help", no_argument, 0, 'h'},
 		{"version", no_argument, 0, 'V'},
@@ -243,6 +246,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		}
 		case O_REPORT: o->report = 1; break;
 		case O_PRINT_MAP: o->print_map = 1; break;
+		case O_TARGET_MAP: o->target_map = optarg; break;
 		case O_FORMAT:
 			if (!strcmp(optarg, "bvh"))
 				o->format = AVATAR_FMT_BVH;
@@ -264,6 +268,8 @@ static int parse_args(int argc, char **argv, opts *o)
 	if (optind + 1 < argc)
 		return bad("unexpected argument '%s'", argv[optind + 1]);
 	o->src = argv[optind];
+	if (o->target_map && !(o->target && rt_is_avatar_path(o->target)))
+		return bad("%s--target-map needs --target MODEL.glb|.gltf", "");
 	if (o->print_map && !(o->target && rt_is_avatar_path(o->target)))
 		return bad("%s--print-map needs --target AVATAR.vrm|.glb|.gltf", "");
 	if (!o->out && !o->print_map)
@@ -383,7 +389,8 @@ int main(int argc, char **argv)
 	static avatar_target av;
 	const int avatar = o.target && rt_is_avatar_path(o.target);
 	if (avatar) {
-		if (avatar_target_load(&av, &src.skel, o.src, o.target, o.map, &tgt, map, &err))
+		if (avatar_target_load(&av, &src.skel, o.src, o.target, o.map, o.target_map, &tgt, map,
+				       &err))
 			goto bad_input;
 		if (o.print_map) {
 			avatar_print_map(&av, &src.skel, stdout);

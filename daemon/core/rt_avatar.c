@@ -337,10 +337,10 @@ static int guess(int n, const char *const *names, const rt_namemap *m, const cha
 	return 0;
 }
 
-int rt_humanoid_guess_names(int n, const char *const *names, const char *name,
-			    rt_humanoid_map *hm, rt_err *err)
+int rt_humanoid_guess_names(int n, const char *const *names, const rt_namemap *m,
+			    const char *name, rt_humanoid_map *hm, rt_err *err)
 {
-	return guess(n, names, NULL, name, hm, err);
+	return guess(n, names, m, name, hm, err);
 }
 
 int rt_humanoid_guess(const rt_skeleton *s, const rt_namemap *m, const char *name,
@@ -354,7 +354,7 @@ int rt_humanoid_guess(const rt_skeleton *s, const rt_namemap *m, const char *nam
 
 /* --------------------------------------------------------------- avatar */
 
-static int vrm_bones(const rt_gltf *g, rt_avatar *a, rt_err *err)
+static int vrm_bones(const rt_gltf *g, const rt_namemap *node_map, rt_avatar *a, rt_err *err)
 {
 	const char *path = g->path;
 	json_t *ext = json_object_get((json_t *)g->json, "extensions");
@@ -362,6 +362,10 @@ static int vrm_bones(const rt_gltf *g, rt_avatar *a, rt_err *err)
 	json_t *v0 = ext ? json_object_get(ext, "VRM") : NULL;
 	for (int b = 0; b < RT_HB_COUNT; b++)
 		a->node[b] = -1;
+	if ((v1 || v0) && node_map)
+		return rt_err_set(err, RT_ERR_INVALID,
+				  "%s: a VRM file names its own humanoid bones; a node map is for a plain glTF",
+				  path);
 	if (!v1 && !v0) {
 		/* plain glTF: the node names */
 		const char **names = malloc(sizeof *names * (size_t)(g->nnodes ? g->nnodes : 1));
@@ -370,7 +374,7 @@ static int vrm_bones(const rt_gltf *g, rt_avatar *a, rt_err *err)
 		for (int i = 0; i < g->nnodes; i++)
 			names[i] = g->nodes[i].name;
 		rt_humanoid_map hm;
-		int rc = rt_humanoid_guess_names(g->nnodes, names, path, &hm, err);
+		int rc = rt_humanoid_guess_names(g->nnodes, names, node_map, path, &hm, err);
 		free(names);
 		if (rc)
 			return rc;
@@ -713,9 +717,15 @@ static int surfaces(const rt_gltf *g, rt_avatar *a, rt_err *err)
 
 int rt_avatar_from_gltf(const rt_gltf *g, rt_avatar *a, rt_err *err)
 {
+	return rt_avatar_from_gltf_map(g, NULL, a, err);
+}
+
+int rt_avatar_from_gltf_map(const rt_gltf *g, const rt_namemap *node_map, rt_avatar *a,
+			    rt_err *err)
+{
 	memset(a, 0, sizeof *a);
 	snprintf(a->path, sizeof a->path, "%s", g->path);
-	int rc = vrm_bones(g, a, err);
+	int rc = vrm_bones(g, node_map, a, err);
 	if (rc)
 		return rc;
 	/* each bone's humanoid parent: its nearest humanoid ancestor node */
@@ -822,11 +832,16 @@ int rt_avatar_from_gltf(const rt_gltf *g, rt_avatar *a, rt_err *err)
 
 int rt_avatar_load(const char *path, rt_avatar *a, rt_err *err)
 {
+	return rt_avatar_load_map(path, NULL, a, err);
+}
+
+int rt_avatar_load_map(const char *path, const rt_namemap *node_map, rt_avatar *a, rt_err *err)
+{
 	rt_gltf g;
 	int rc = rt_gltf_load(path, &g, err);
 	if (rc)
 		return rc;
-	rc = rt_avatar_from_gltf(&g, a, err);
+	rc = rt_avatar_from_gltf_map(&g, node_map, a, err);
 	rt_gltf_free(&g);
 	return rc;
 }

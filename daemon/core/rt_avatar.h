@@ -87,8 +87,8 @@ int rt_humanoid_guess(const rt_skeleton *s, const rt_namemap *m, const char *nam
 		      rt_humanoid_map *hm, rt_err *err);
 
 /* The same over a list of n names (a glTF's node names). */
-int rt_humanoid_guess_names(int n, const char *const *names, const char *name,
-			    rt_humanoid_map *hm, rt_err *err);
+int rt_humanoid_guess_names(int n, const char *const *names, const rt_namemap *m,
+			    const char *name, rt_humanoid_map *hm, rt_err *err);
 
 /* --------------------------------------------------------------- avatar */
 
@@ -126,6 +126,12 @@ typedef struct rt_avatar {
  * was wrong. */
 int rt_avatar_load(const char *path, rt_avatar *a, rt_err *err);
 int rt_avatar_from_gltf(const rt_gltf *g, rt_avatar *a, rt_err *err);
+/* The same with a node map for a plain glTF: pairs "NODE BONE" (glTF node
+ * names, VRM bone names; NODE "-" drops the bone) override or complete the
+ * node-name guess. A VRM file with a node map is RT_ERR_INVALID. */
+int rt_avatar_load_map(const char *path, const rt_namemap *node_map, rt_avatar *a, rt_err *err);
+int rt_avatar_from_gltf_map(const rt_gltf *g, const rt_namemap *node_map, rt_avatar *a,
+			    rt_err *err);
 
 /* 1 if path names a file rt_avatar_load reads (.vrm, .glb, .gltf; case
  * does not matter). */

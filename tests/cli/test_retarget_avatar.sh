@@ -131,6 +131,34 @@ expect_bad "JSON error" "broken.gltf: JSON error at line 2" "$src" --target "$tm
 printf '{"asset":{"version":"2.0"},"nodes":[{"name":"root"}]}' >"$tmp/bare.gltf"
 expect_bad "plain glTF without humanoid names" "bare.gltf: cannot find the humanoid bones hips" \
   "$src" --target "$tmp/bare.gltf"
+# a plain glTF whose node names say nothing, with a node map: hips -> spine
+# -> head, legs and arms (15 nodes n0..n14)
+cat >"$tmp/plain.gltf" <<'JS'
+{"asset":{"version":"2.0"},"nodes":[
+{"name":"n0","translation":[0,1,0],"children":[1,3,6]},{"name":"n1","translation":[0,0.1,0],"children":[2,9,12]},
+{"name":"n2","translation":[0,0.5,0]},
+{"name":"n3","translation":[0.1,-0.1,0],"children":[4]},{"name":"n4","translation":[0,-0.4,0],"children":[5]},
+{"name":"n5","translation":[0,-0.4,0]},
+{"name":"n6","translation":[-0.1,-0.1,0],"children":[7]},{"name":"n7","translation":[0,-0.4,0],"children":[8]},
+{"name":"n8","translation":[0,-0.4,0]},
+{"name":"n9","translation":[0.2,0.4,0],"children":[10]},{"name":"n10","translation":[0.3,0,0],"children":[11]},
+{"name":"n11","translation":[0.25,0,0]},
+{"name":"n12","translation":[-0.2,0.4,0],"children":[13]},{"name":"n13","translation":[-0.3,0,0],"children":[14]},
+{"name":"n14","translation":[-0.25,0,0]}]}
+JS
+printf 'n0 hips\nn1 spine\nn2 head\nn3 leftUpperLeg\nn4 leftLowerLeg\nn5 leftFoot\nn6 rightUpperLeg\nn7 rightLowerLeg\nn8 rightFoot\nn9 leftUpperArm\nn10 leftLowerArm\nn11 leftHand\nn12 rightUpperArm\nn13 rightLowerArm\nn14 rightHand\n' >"$tmp/plain.map"
+expect_bad "plain glTF, names that say nothing" "plain.gltf: cannot find the humanoid bones hips" \
+  "$src" --target "$tmp/plain.gltf"
+if "$bin" "$src" --target "$tmp/plain.gltf" --target-map "$tmp/plain.map" -o "$tmp/plain.bvh" -q 2>"$tmp/err" &&
+  grep -q '^ROOT hips' "$tmp/plain.bvh" && [ "$(grep -c JOINT "$tmp/plain.bvh")" -eq 14 ]; then
+  ok "--target-map names a plain glTF's humanoid nodes"
+else
+  ko "--target-map names a plain glTF's humanoid nodes: $(cat "$tmp/err")"
+fi
+expect_bad "--target-map on a VRM" "names its own humanoid bones" "$src" --target "$godette" \
+  --target-map "$tmp/plain.map"
+expect_bad "--target-map without an avatar" "needs --target" "$src" --target-map "$tmp/plain.map"
+
 # a source whose names say nothing: the required bones it lacks, listed
 sed -E 's/(ROOT|JOINT) (.*)/\1 x\2/' "$src" >"$tmp/odd.bvh"
 expect_bad "unmappable source" "odd.bvh: cannot find the humanoid bones hips, spine, head, leftUpperLeg" \

@@ -4,7 +4,7 @@
  *   retarget-send FILE.bvh [--to HOST:PORT] [--stream NAME]
  *                 [--rate realtime|max|HZ] [--loop] [--count N] [--units U]
  *                 [--distances SPEC [--noise-mm S] [--dropout P]
- *                  [--anchors SPEC] [--seed N]]
+ *                  [--noise-model gauss|uwb] [--anchors SPEC] [--seed N]]
  *
  * Every BVH frame goes through forward kinematics and is sent as one
  * Frame of global joint positions (libretarget-client splits it when it
@@ -34,6 +34,7 @@
 #include <unistd.h>
 
 #include "rt_bvh.h"
+#include "rt_sensor_model.h"
 #include "rt_suit.h"
 #include "rtc.h"
 
@@ -73,6 +74,10 @@ static const char usage_text[] =
 	"                          deviation (converted with --units; default 0)\n"
 	"      --dropout P         each measurement missing with probability P (0..1,\n"
 	"                          default 0)\n"
+	"      --noise-model M     gauss (default: --noise-mm, independent dropouts)\n"
+	"                          or uwb (UWB-like: 1-3 cm noise per link, a longer\n"
+	"                          path when the body blocks the line of sight,\n"
+	"                          burst dropouts of covered nodes; see retarget-send(1))\n"
 	"      --anchors SPEC      room anchors, announced, and their ranges to every\n"
 	"                          node measured: default (4 at the corners of a\n"
 	"                          6 m x 6 m room, 0.5 m and 2.5 m high) or\n"
@@ -97,6 +102,7 @@ typedef struct opts {
 	const char *distances, *anchors; /* suit layout and anchors, or NULL */
 	double noise_mm, dropout;
 	uint64_t seed;
+	rt_noise_kind noise_model;
 } opts;
 
 static volatile sig_atomic_t stop_flag;
@@ -125,7 +131,7 @@ static int parse_double(const char *s, double *v)
 
 static int parse_args(int argc, char **argv, opts *o)
 {
-	enum { O_UP = 256, O_NOENDS, O_ANNOUNCE, O_DIST, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED };
+	enum { O_UP = 256, O_NOENDS, O_ANNOUNCE, O_DIST, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED, O_NOISE_MODEL };
 	static const struct option lo[] = {
 		{"to", required_argument, 0, 't'},
 		{"stream", required_argument, 0, 's'},
@@ -141,6 +147,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"dropout", required_argument, 0, O_DROPOUT},
 		{"anchors", required_argument, 0, O_ANCHORS},
 		{"seed", required_argument, 0, O_SEED},
+		{"noise-model", required_argument, 0, O_NOISE_MODEL},
 		{"quiet", no_argument, 0, 'q'},
 		{"help", no_argument, 0, 'h'},
 		{"version", no_argument, 0, 'V'},
@@ -234,6 +241,13 @@ static int parse_args(int argc, char **argv, opts *o)
 			suit_opts = 1;
 			break;
 		}
+		case O_NOISE_MODEL: {
+			rt_err e;
+			if (rt_noise_kind_parse(optarg, &o->noise_model, &e))
+				return bad("--noise-model: '%s' is not gauss or uwb", optarg);
+			suit_opts = 1;
+			break;
+		}
 		case 'q': o->quiet = 1; break;
 		case 'h': fputs(usage_text, stdout); exit(0);
 		case 'V': printf("retarget-send (retargetd) %s\n", RT_VERSION); exit(0);
@@ -242,7 +256,9 @@ static int parse_args(int argc, char **argv, opts *o)
 		}
 	}
 	if (suit_opts && !o->distances)
-		return bad("%s--noise-mm, --dropout, --anchors and --seed need --distances", "");
+		return bad("%s--noise-mm, --dropout, --noise-model, --anchors and --seed need --distances", "");
+	if (o->noise_model == RT_NOISE_UWB && o->noise_mm > 0)
+		return bad("%s--noise-mm is for --noise-model gauss (uwb has its own: 1-3 cm a link)", "");
 	if (optind >= argc)
 		return bad("%sno BVH file given", "");
 	if (optind + 1 < argc)
@@ -418,7 +434,7 @@ int main(int argc, char **argv)
 	/* --distances: the suit on the file's skeleton (its joints are the
 	 * first announced joints, so a node's joint index is its node id) */
 	static rt_suit suit;
-	static rt_suit_rng rng;
+	static rt_sensor sensor;
 	static rt_dist_meas meas[RT_SUIT_MAX_MEAS];
 	static rtc_distance dist[RT_SUIT_MAX_MEAS];
 	static float anc[RT_MAX_ANCHORS][3];
@@ -443,7 +459,12 @@ int main(int argc, char **argv)
 				anc[k][i] = (float)a[i];
 		}
 		sigma = o.noise_mm * 1e-3 / m_per_unit;
-		rt_suit_rng_seed(&rng, o.seed);
+		rt_noise_spec ns = {o.noise_model, sigma, o.dropout, 1.0 / m_per_unit,
+				    bvh.frame_time > 0 ? bvh.frame_time : 1.0 / 120, o.seed};
+		if (rt_sensor_init(&sensor, &suit, sk, &ns, &rerr)) {
+			fprintf(stderr, "retarget-send: %s: %s\n", o.file, rerr.msg);
+			return EXIT_BADINPUT;
+		}
 	}
 
 	char stream[RTC_MAX_NAME + 1];
@@ -506,9 +527,10 @@ int main(int argc, char **argv)
 		if (o.distances)
 			fprintf(stderr,
 				"\nretarget-send: distances: %d nodes, %d pairs, %d anchors; noise "
-				"%g mm, "
+				"%s %g mm, "
 				"dropout %g, seed %llu",
-				suit.nnodes, suit.npairs, suit.nanchors, o.noise_mm, o.dropout,
+				suit.nnodes, suit.npairs, suit.nanchors,
+				rt_noise_kind_name(o.noise_model), o.noise_mm, o.dropout,
 				(unsigned long long)o.seed);
 		fprintf(stderr, "\nretarget-send: stream '%s' -> %s:%d, session %016llx, ", stream,
 			o.host, o.port, (unsigned long long)rtc_sender_session(snd));
@@ -545,8 +567,8 @@ int main(int argc, char **argv)
 		const double *frame = bvh.motion + (size_t)f * (size_t)sk->nchannels;
 		rt_skel_fk(sk, frame, pos, NULL, end);
 		if (o.distances) {
-			int nm = rt_suit_measure(&suit, (const double(*)[3])pos, sigma, o.dropout,
-						 &rng, meas, RT_SUIT_MAX_MEAS);
+			int nm = rt_sensor_measure(&sensor, &suit, (const double(*)[3])pos, meas,
+						   RT_SUIT_MAX_MEAS);
 			for (int i = 0; i < nm; i++) {
 				dist[i].a = (unsigned)meas[i].a;
 				dist[i].b = RT_IS_ANCHOR_NODE(meas[i].b)

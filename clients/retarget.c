@@ -4,6 +4,7 @@
  *            [--scale NAME=F]... [--method edm|rotations] [--iters N]
  *            [--first-iters N] [--budget-ms X] [--stats STATS.jsonl]
  *            [--distances SPEC [--units U] [--noise-mm S] [--dropout P]
+ *             [--noise-model gauss|uwb]
  *             [--anchors SPEC] [--seed N]] [--report]
  *
  * Exit status: 0 success, 2 bad input (nothing written), 1 other failure.
@@ -22,6 +23,7 @@
 #include "rt_math.h"
 #include "rt_metrics.h"
 #include "rt_retarget.h"
+#include "rt_sensor_model.h"
 #include "rt_suit.h"
 
 
@@ -59,6 +61,10 @@ static const char usage_text[] =
 	"                         0.056444 m); needed by --noise-mm and --anchors\n"
 	"      --noise-mm S       Gaussian noise on every distance (default 0)\n"
 	"      --dropout P        probability a measurement is missing (default 0)\n"
+	"      --noise-model M    gauss (default: --noise-mm, independent dropouts) or\n"
+	"                         uwb (UWB-like: 1-3 cm a link, a longer path when the\n"
+	"                         body blocks the line of sight, burst dropouts of\n"
+	"                         covered nodes; needs --units; see retarget(1))\n"
 	"      --anchors SPEC     room anchors: 'default' (4, corners of a 6 m room,\n"
 	"                         0.5 / 2.5 m high) or 'x,y,z;...' in metres, Y up\n"
 	"      --seed N           the simulator's seed (default 1)\n"
@@ -90,6 +96,7 @@ typedef struct opts {
 	const char *distances, *anchors;
 	double m_per_unit, noise_mm, dropout;
 	unsigned long long seed;
+	rt_noise_kind noise_model;
 } opts;
 
 static int bad(const char *fmt, const char *a)
@@ -114,7 +121,7 @@ static int parse_int(const char *s, int *v)
 static int parse_args(int argc, char **argv, opts *o)
 {
 	enum { O_METHOD = 256, O_ITERS, O_FIRST, O_BUDGET, O_STATS, O_REPORT, O_PAPER,
-	       O_DIST, O_UNITS, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED, O_HOLD };
+	       O_DIST, O_UNITS, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED, O_HOLD, O_NOISE_MODEL };
 	static const struct option lo[] = {
 		{"output", required_argument, 0, 'o'},
 		{"target", required_argument, 0, 't'},
@@ -133,6 +140,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"dropout", required_argument, 0, O_DROPOUT},
 		{"anchors", required_argument, 0, O_ANCHORS},
 		{"seed", required_argument, 0, O_SEED},
+		{"noise-model", required_argument, 0, O_NOISE_MODEL},
 		{"hold-ms", required_argument, 0, O_HOLD},
 		{"quiet", no_argument, 0, 'q'},
 		{"help", no_argument, 0, 'h'},
@@ -223,6 +231,12 @@ static int parse_args(int argc, char **argv, opts *o)
 			o->seed = v;
 			break;
 		}
+		case O_NOISE_MODEL: {
+			rt_err e;
+			if (rt_noise_kind_parse(optarg, &o->noise_model, &e))
+				return bad("--noise-model: '%s' is not gauss or uwb", optarg);
+			break;
+		}
 		case O_REPORT: o->report = 1; break;
 		case O_PAPER: rt_retarget_opts_paper(&o->ro); break;
 		case 'q': o->quiet = 1; break;
@@ -243,8 +257,13 @@ static int parse_args(int argc, char **argv, opts *o)
 		return bad("%s--map needs --target", "");
 	if (!o->distances && (o->anchors || o->noise_mm > 0 || o->dropout > 0))
 		return bad("%s--anchors, --noise-mm and --dropout need --distances", "");
-	if (o->distances && (o->anchors || o->noise_mm > 0) && !o->m_per_unit)
-		return bad("%s--noise-mm and --anchors need --units (the source's units)", "");
+	if (!o->distances && o->noise_model != RT_NOISE_GAUSS)
+		return bad("%s--noise-model needs --distances", "");
+	if (o->distances && (o->anchors || o->noise_mm > 0 || o->noise_model == RT_NOISE_UWB) &&
+	    !o->m_per_unit)
+		return bad("%s--noise-mm, --noise-model uwb and --anchors need --units (the source's units)", "");
+	if (o->noise_model == RT_NOISE_UWB && o->noise_mm > 0)
+		return bad("%s--noise-mm is for --noise-model gauss (uwb has its own: 1-3 cm a link)", "");
 	if (o->distances && o->ro.method != RT_METHOD_EDM)
 		return bad("%s--distances needs --method edm", "");
 	return 0;
@@ -400,8 +419,11 @@ int main(int argc, char **argv)
 			goto bad_input;
 	}
 	const double sigma = o.distances && o.noise_mm > 0 ? o.noise_mm * 1e-3 / o.m_per_unit : 0;
-	rt_suit_rng rng;
-	rt_suit_rng_seed(&rng, o.seed);
+	static rt_sensor sensor;
+	rt_noise_spec nspec = {o.noise_model, sigma, o.dropout, o.m_per_unit ? 1 / o.m_per_unit : 1,
+			       src.frame_time > 0 ? src.frame_time : 1.0 / 120, o.seed};
+	if (o.distances && rt_sensor_init(&sensor, &suit, &src.skel, &nspec, &err))
+		goto bad_input;
 	rt_dist_meas *meas = o.distances ? calloc(RT_SUIT_MAX_MEAS, sizeof *meas) : NULL;
 
 	const int nf = src.nframes, nsc = src.skel.nchannels, ntc = tgt.nchannels;
@@ -422,8 +444,9 @@ int main(int argc, char **argv)
 
 	rt_retargeter rt, rtb;
 	if (rt_retargeter_init(&rt, &rig, &o.ro, &err) ||
-	    (o.distances && rt_retargeter_set_anchors(&rt, suit.nanchors,
-						      (const double(*)[3])suit.anchor, &err)))
+	    (o.distances && (rt_retargeter_set_anchors(&rt, suit.nanchors,
+						       (const double(*)[3])suit.anchor, &err) ||
+			     rt_retargeter_set_frame_time(&rt, src.frame_time, &err))))
 		goto bad_input;
 	rt_retarget_opts bo = o.ro;
 	bo.method = RT_METHOD_ROTATIONS;
@@ -450,8 +473,8 @@ int main(int argc, char **argv)
 		double *tf = out + (size_t)f * (size_t)ntc;
 		if (o.distances) {
 			rt_skel_fk(&src.skel, sf, pos, NULL, NULL);
-			int n = rt_suit_measure(&suit, (const double(*)[3])pos, sigma, o.dropout, &rng,
-						meas, RT_SUIT_MAX_MEAS);
+			int n = rt_sensor_measure(&sensor, &suit, (const double(*)[3])pos, meas,
+						  RT_SUIT_MAX_MEAS);
 			int64_t t = (int64_t)((double)f * src.frame_time * 1e9);
 			if (rt_retarget_distances(&rt, meas, n, t, tf, &fs[f], &err)) {
 				fprintf(stderr, "retarget: %s: frame %ld: %s\n", o.src, f, err.msg);
@@ -570,15 +593,18 @@ int main(int argc, char **argv)
 			/* the same suit, noise and seed, side by side with the
 			 * position input */
 			rt_suit_eval ev;
-			if (rt_suit_evaluate(&rig, &o.ro, &suit, src.motion, nf, src.frame_time, sigma,
-					     o.dropout, o.seed, o.m_per_unit ? o.m_per_unit : 1, &ev,
-					     &err)) {
+			if (rt_suit_evaluate_model(&rig, &o.ro, &suit, src.motion, nf, src.frame_time,
+						   &nspec, o.m_per_unit ? o.m_per_unit : 1, &ev, &err)) {
 				fprintf(stderr, "retarget: %s\n", err.msg);
 				return 1;
 			}
 			const char *u = o.m_per_unit ? "m" : "units";
-			printf("  distance input                     %d nodes, %d pairs, %d anchors; noise %.1f mm, dropout %.2f\n",
-			       suit.nnodes, suit.npairs, suit.nanchors, o.noise_mm, o.dropout);
+			if (o.noise_model == RT_NOISE_UWB)
+				printf("  distance input                     %d nodes, %d pairs, %d anchors; noise uwb (%.1f%% of links blocked), dropout %.2f\n",
+				       suit.nnodes, suit.npairs, suit.nanchors, 100 * ev.blocked, o.dropout);
+			else
+				printf("  distance input                     %d nodes, %d pairs, %d anchors; noise %.1f mm, dropout %.2f\n",
+				       suit.nnodes, suit.npairs, suit.nanchors, o.noise_mm, o.dropout);
 			printf("  live measured pairs per frame      %.1f\n", ev.pairs_mean);
 			printf("  joint error vs position input      mean %.4f %s  p95 %.4f %s (after a rigid fit)\n",
 			       ev.aligned_mean, u, ev.aligned_p95, u);
@@ -586,6 +612,11 @@ int main(int argc, char **argv)
 			       ev.unaligned_mean, u, ev.unaligned_p95, u,
 			       suit.nanchors ? ", placed by the anchors" : ": body frame");
 			printf("  mirror images caught               %ld\n", ev.flips);
+			printf("  vs position input (rigid fit)      jitter ratio %.3f  mirrored-limb frames %ld  lag %.2f frames\n",
+			       ev.jitter_ratio, ev.mirrored_frames, ev.latency_frames);
+			printf("  CPU per frame, side by side (us)   distances p50 %.1f p99 %.1f first %.1f; positions p50 %.1f p99 %.1f first %.1f; p50 ratio %.2f\n",
+			       ev.dist_us[0], ev.dist_us[1], ev.dist_us[2], ev.pos_us[0], ev.pos_us[1],
+			       ev.pos_us[2], ev.pos_us[0] > 0 ? ev.dist_us[0] / ev.pos_us[0] : 0.0);
 		}
 		free(t);
 		rt_metrics_free(&mq);

@@ -117,6 +117,7 @@ typedef struct rd_stream {
 	uint32_t src_hash;
 	int units, up;
 	float frame_time;
+	float rate_frame_time; /* a local device's, from its rate_hz (0: none) */
 	int has_layout; /* the sender told its channel layout */
 	int up_z;	/* announced Z up: converted to Y up inside */
 	int ann_njoints; /* joints announced, End Site joints included */

@@ -965,9 +965,14 @@ char *rd_devices_text(rd_devices *m, int want_counters)
 
 static void *dsink_open(void *ctx, const rd_devspec *sp, uint64_t session, rt_err *err)
 {
-	return rd_stream_local(ctx, rd_device_stream(&sp->def), session, &sp->wearer, sp->def.units,
-	                       sp->def.up_z, sp->suit.nanchors, (const double(*)[3])sp->suit.anchor,
-	                       err);
+	rd_stream *s = rd_stream_local(ctx, rd_device_stream(&sp->def), session, &sp->wearer,
+	                               sp->def.units, sp->def.up_z, sp->suit.nanchors,
+	                               (const double(*)[3])sp->suit.anchor, err);
+	/* the rate it is set to is its frame time (the distances' temporal
+	 * model steps by it); without one it is learned */
+	if (s && sp->def.rate_hz > 0)
+		s->rate_frame_time = 1.0f / (float)sp->def.rate_hz;
+	return s;
 }
 
 static int dsink_distances(void *ctx, void *stream, uint64_t seq, int64_t capture_ns, int64_t rx_ns,

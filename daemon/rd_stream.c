@@ -1187,7 +1187,11 @@ static void solve(rd_daemon *d, rd_stream *s)
 	memset(&st, 0, sizeof st); /* the distance figures stay 0 for positions */
 	int rc;
 	if (s->input == RD_INPUT_DISTANCES) {
-		/* from the measurements held at the frame's receive time */
+		/* from the measurements held at the frame's receive time; the
+		 * temporal model steps by the announced frame time (0, e.g. a
+		 * device without a rate: learned from the receive times) */
+		rt_retargeter_set_frame_time(&s->rt,
+					     s->frame_time > 0 ? s->frame_time : s->rate_frame_time, NULL);
 		rc = rt_retarget_dist_solve(&s->rt, s->p_rx_ns, s->tgt_frame, &st);
 	} else {
 		positions_in(s);

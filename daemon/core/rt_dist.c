@@ -16,14 +16,16 @@
  *     the anchors (multilateration) or, without them, by a body frame kept
  *     continuous from frame to frame.
  *
- *  2. The target, exactly as a position stream's frame with y as the
- *     source points, except for the problem: measured pair (u, v) ->
- *     d = ratio_uv x d_measured (eq. 4), w = w_uv x confidence x the
- *     contact factor; bones -> the target's lengths; pairs two bones apart
- *     not measured -> the weak prior, denormalised from y; anything else ->
- *     no weight. The warm start is predicted from y's motion, the temporal
- *     term anchors it, the result is aligned to y (root on leg_ratio x y's
- *     root) and mirrored limbs are repaired against y.
+ *  2. The target, exactly as a position stream's frame with the wearer's
+ *     pose y as the source points (all pairs, eqs. 1-4, contact factor,
+ *     prediction from y's motion, temporal term, alignment to y, limb
+ *     repair against y): a positions frame.
+ *
+ * Noise does not reach the output as jitter: every measured distance is
+ * tracked by a constant-velocity Kalman filter that adapts to speed
+ * (rt_track.h, filter_step) before step 1, and the wearer's placed pose
+ * by another (per point and axis, pose_filter) before step 2. README
+ * "Sensor suits" has the alternatives measured.
  *
  * Step 1 is what makes step 2 work: solved directly (measured: the target
  * problem alone, warm started from the previous frame), the 5 mm-noise
@@ -46,6 +48,7 @@
 
 #include "rt_math.h"
 #include "rt_pose.h"
+#include "rt_track.h"
 
 /* Weight of the rest-pose prior on unmeasured pairs two bones apart,
  * relative to the pair's solver weight. Small enough that a measured pair
@@ -62,13 +65,6 @@
 #define RT_DIST_GN 4
 
 #define CONTACT_WIDTH 0.1
-/* The target's temporal term, relative to a position stream's. The
- * prediction comes from the wearer's pose estimate, which carries the
- * measurement noise, so the pull is weaker. Measured (5 mm noise, 10%
- * dropout, default suit, mean joint error over 11 takes): 0.1 / 0.3 / 1 x
- * gave 1.6 / 1.5 / 1.7 cm on average; the 0.3 pull is the only one with
- * every Bandai and CMU MotionBuilder / 3ds Max take under 2.3 cm. */
-#define RT_DIST_TEMPORAL 0.3
 /* (A temporal term on the wearer's solve, anchored at that prediction, was
  * measured to cost accuracy without reducing the jitter: mu = 1 / 3 / 10
  * gave 3.9 / 4.2 / 5.3 cm on a Bandai walk against 1.4 cm without.) */
@@ -89,10 +85,34 @@
  * RT_DIST_COLD_GAIN x the warm one's. */
 #define RT_DIST_RESEED 30
 #define RT_DIST_COLD_GAIN 0.8
+/* (Capping the wearer's solve at 20 warm iterations, or its checks from
+ * the MDS start at 100, and checking every 60 frames instead of 30, was
+ * measured: CPU per frame 3.2x -> 2.6x a positions frame on CMU 13_29,
+ * but the bundled 13_29 cut came out at 3.1-4.6 cm instead of 1.1, the
+ * Bandai walk at 1.9 instead of 1.2: kept as it was.) */
 /* A pose is mirrored when its chirality (about +-1 for a clear pose) is
  * below -RT_DIST_CHIRAL (hysteresis: a pose that cannot tell never
  * toggles). */
 #define RT_DIST_CHIRAL 0.1
+/* Process noise of the distance tracks: q = RT_DIST_Q x L^2 per s^3, L the
+ * longest chain of the wearer (fingertip to toe, about 2 m), and of the
+ * tracks of the wearer's pose, RT_DIST_YQ x L^2. Measured (default suit,
+ * 5 mm, 10% dropout, 11 takes; jitter ratio / mean joint error): pairs
+ * only at 0.1 / 1 / 10 gave 6.4 / 9.2 / 13.3 and 0.81 / 0.78 / 0.80 cm on
+ * CMU 13_29; below 0.3 the body frame lags the turns; the pose tracks at
+ * 0.03 / 0.1 / 0.3 / 1 with the pairs at 1: 4.0 / 4.8 / 5.6 / 6.6 and
+ * 0.87 / 0.84 / 0.82 / 0.81 cm. */
+#define RT_DIST_Q 1.0
+#define RT_DIST_YQ 0.1
+/* The noise estimate: the median of this many frames' figures. */
+#define RT_DIST_NOISE_N 31
+/* see restart_cut */
+#define RT_DIST_CUT 100.0
+typedef struct rt_noise_est {
+	double ring[RT_DIST_NOISE_N];
+	long n;
+	double sig2;
+} rt_noise_est;
 
 typedef struct rt_dist_state {
 	int np, npairs;
@@ -133,9 +153,29 @@ typedef struct rt_dist_state {
 	int hip[2], knee[2], ankle[2], leaf[2];
 	int nspine;
 	int spine[RT_MAX_POINTS];
+	/* the temporal model (see filter_step) */
+	rt_track *trk;		/* npairs */
+	rt_track *atrk;		/* np x RT_MAX_ANCHORS */
+	unsigned char *fresh;	/* npairs: measured since the last solve */
+	unsigned char *afresh;	/* np x RT_MAX_ANCHORS */
+	double *scr;		/* npairs + np x RT_MAX_ANCHORS scratch */
+	rt_noise_est ne, ane;	/* measurement noise: pairs, anchor ranges */
+	int64_t t_solve;	/* the last solve's time, 0: none yet */
+	double dt_nom;		/* the usual interval between solves (s) */
+	double dt_ring[RT_DIST_NOISE_N];
+	double frame_time;	/* given (rt_retargeter_set_frame_time), 0: none */
+	long ndt;
+	double q, v2;		/* process noise intensity, initial rate variance */
+	rt_track *ytrk;		/* np x 3: the wearer's pose */
+	rt_noise_est yne;
+	double (*yraw)[3], (*yrawprev)[3], (*yfprev)[3];
+	double *rob;		/* npairs: robust weight from the last residual */
+	int *cut;		/* max(npairs, 3 np): surprised tracks (restart_cut) */
+	double yq;
 } rt_dist_state;
 
 static void chiral_setup(const rt_rig *rig, rt_dist_state *s);
+static void filter_reset(rt_dist_state *s);
 
 static void rest_points(const rt_rig *rig, double (*pts)[3])
 {
@@ -194,6 +234,24 @@ int rt_dist_state_init(rt_retargeter *r, rt_err *err)
 	s->mB = calloc((size_t)s->mds_cap * (size_t)s->mds_cap, sizeof(double));
 	s->mV = calloc((size_t)s->mds_cap * (size_t)s->mds_cap, sizeof(double));
 	s->mX = calloc((size_t)s->mds_cap, sizeof(double[3]));
+	s->trk = calloc((size_t)npairs, sizeof(rt_track));
+	s->atrk = calloc((size_t)np * RT_MAX_ANCHORS, sizeof(rt_track));
+	s->fresh = calloc((size_t)npairs, 1);
+	s->afresh = calloc((size_t)np * RT_MAX_ANCHORS, 1);
+	s->scr = calloc((size_t)npairs + (size_t)np * RT_MAX_ANCHORS, sizeof(double));
+	s->ytrk = calloc((size_t)np * 3, sizeof(rt_track));
+	s->yraw = calloc((size_t)np, sizeof(double[3]));
+	s->rob = calloc((size_t)npairs, sizeof(double));
+	s->cut = calloc((size_t)(npairs > 3 * np ? npairs : 3 * np), sizeof(int));
+	if (!s->rob || !s->cut)
+		return rt_err_set(err, RT_ERR_NOMEM, "out of memory for the distance input");
+	for (int k = 0; k < npairs; k++)
+		s->rob[k] = 1;
+	s->yrawprev = calloc((size_t)np, sizeof(double[3]));
+	s->yfprev = calloc((size_t)np, sizeof(double[3]));
+	if (!s->ytrk || !s->yraw || !s->yrawprev || !s->yfprev || !s->trk || !s->atrk ||
+	    !s->fresh || !s->afresh || !s->scr)
+		return rt_err_set(err, RT_ERR_NOMEM, "out of memory for the distance input");
 	if (!s->y_prev || !s->ds || !s->ws || !s->pu || !s->pv || !s->deg || !s->mds_pt || !s->mB || !s->mV || !s->mX)
 		return rt_err_set(err, RT_ERR_NOMEM, "out of memory for the distance input");
 	if (!s->meas || !s->conf || !s->t_meas || !s->kind || !s->rest || !s->ar || !s->ac ||
@@ -216,6 +274,14 @@ int rt_dist_state_init(rt_retargeter *r, rt_err *err)
 		s->fitw[q] = depth[q] <= 2 ? 1.0 : RT_DIST_LIMB_FIT;
 	}
 	chiral_setup(rig, s);
+	/* the process noise, in the body's own size: L, the longest chain */
+	double L = 0;
+	for (int k = 0; k < npairs; k++)
+		L = fmax(L, rig->tau_src[k]);
+	s->q = RT_DIST_Q * L * L;
+	s->yq = RT_DIST_YQ * L * L;
+	s->v2 = L * L;
+	filter_reset(s);
 	memcpy(s->ws, rig->w, sizeof(double) * (size_t)npairs);
 	int rc = rt_solver_init(&s->ssolver, np, s->ws, err);
 	if (!rc && r->opt.precondition) {
@@ -269,6 +335,17 @@ void rt_dist_state_free(rt_retargeter *r)
 	free(s->mB);
 	free(s->mV);
 	free(s->mX);
+	free(s->trk);
+	free(s->ytrk);
+	free(s->yraw);
+	free(s->rob);
+	free(s->cut);
+	free(s->yrawprev);
+	free(s->yfprev);
+	free(s->atrk);
+	free(s->fresh);
+	free(s->afresh);
+	free(s->scr);
 	free(s);
 	r->dist = NULL;
 }
@@ -283,6 +360,7 @@ void rt_dist_state_reset(rt_retargeter *r)
 	memset(s->ac, 0, sizeof(double) * (size_t)s->np * RT_MAX_ANCHORS);
 	memset(s->at, 0, sizeof(int64_t) * (size_t)s->np * RT_MAX_ANCHORS);
 	memset(s->room_ok, 0, (size_t)s->np);
+	filter_reset(s);
 }
 
 int rt_retargeter_set_anchors(rt_retargeter *r, int n, const double (*pos)[3], rt_err *err)
@@ -303,6 +381,15 @@ int rt_retargeter_set_anchors(rt_retargeter *r, int n, const double (*pos)[3], r
 		memset(s->room_ok, 0, (size_t)s->np);
 	}
 	s->nanchors = n;
+	return 0;
+}
+
+int rt_retargeter_set_frame_time(rt_retargeter *r, double seconds, rt_err *err)
+{
+	if (!(seconds >= 0) || !isfinite(seconds))
+		return rt_err_set(err, RT_ERR_INVALID, "frame time %g: not a finite value >= 0",
+				  seconds);
+	r->dist->frame_time = seconds;
 	return 0;
 }
 
@@ -355,6 +442,7 @@ int rt_retarget_dist_update(rt_retargeter *r, const rt_dist_meas *m, int n, int6
 			s->ar[k] = e->d;
 			s->ac[k] = e->conf;
 			s->at[k] = t_ns;
+			s->afresh[k] = 1;
 			continue;
 		}
 		int v = s->src_pt[e->b];
@@ -366,6 +454,7 @@ int rt_retarget_dist_update(rt_retargeter *r, const rt_dist_meas *m, int n, int6
 		s->meas[k] = e->d;
 		s->conf[k] = e->conf;
 		s->t_meas[k] = t_ns;
+		s->fresh[k] = 1;
 	}
 	return 0;
 }
@@ -387,6 +476,217 @@ static double contact(double w, double d, double tau, double cg)
 	return w;
 }
 
+/* ------------------------------------------------------ temporal model
+ *
+ * Every measured distance (body pairs and anchor ranges alike) is tracked
+ * by a constant-velocity Kalman filter (rt_track.h) stepped once per
+ * solve: updated with the measurement that arrived since the last solve,
+ * or only predicted when none did (a dropout), and dropped once its hold
+ * time is over. Both solves see the filtered values. The measurement
+ * noise is estimated from the data: the second difference of a pair's
+ * raw measurements over three consecutive frames is 6 sigma^2 of noise
+ * plus the motion's own acceleration, so the lower quartile of its
+ * magnitude over all pairs (the still ones: torso pairs) gives sigma,
+ * and the median of the last RT_DIST_NOISE_N frames' figures the
+ * estimate. A confidence c scales R by 1/c. */
+
+static void filter_reset(rt_dist_state *s)
+{
+	for (int k = 0; k < s->npairs; k++) {
+		s->trk[k].on = 0;
+		s->trk[k].nz = 0;
+		s->fresh[k] = 0;
+	}
+	for (int k = 0; k < s->np * RT_MAX_ANCHORS; k++) {
+		s->atrk[k].on = 0;
+		s->atrk[k].nz = 0;
+		s->afresh[k] = 0;
+	}
+	memset(&s->ne, 0, sizeof s->ne);
+	memset(&s->ane, 0, sizeof s->ane);
+	memset(&s->yne, 0, sizeof s->yne);
+	for (int k = 0; k < s->npairs; k++)
+		s->rob[k] = 1;
+	for (int k = 0; k < s->np * 3; k++) {
+		s->ytrk[k].on = 0;
+		s->ytrk[k].nz = 0;
+	}
+
+	s->t_solve = 0;
+	s->dt_nom = 0;
+	s->ndt = 0;
+}
+
+/* |z - 2 z1 + z2| / (0.3186 sqrt 6): the lower quartile of |N(0, 1)| is
+ * 0.3186 */
+#define RT_DIST_Q25 (0.31864 * 2.44949)
+
+static void noise_update(rt_noise_est *ne, double *scr, int n)
+{
+	if (n < 8)
+		return;
+	double q = rt_track_select(scr, n, n / 4) / RT_DIST_Q25;
+	ne->ring[ne->n % RT_DIST_NOISE_N] = q * q;
+	ne->n++;
+	/* the median of the last RT_DIST_NOISE_N frames' figures: a cut or
+	 * a jump spoils the two frames whose second differences span it,
+	 * not the estimate */
+	int m = ne->n < RT_DIST_NOISE_N ? ne->n : RT_DIST_NOISE_N;
+	double tmp[RT_DIST_NOISE_N];
+	memcpy(tmp, ne->ring, sizeof(double) * (size_t)m);
+	ne->sig2 = rt_track_select(tmp, m, m / 2);
+}
+
+/* One step of one track; collects the raw second difference into scr. */
+static int track_one(rt_track *t, unsigned char *fresh, int is_live, double z, double conf,
+		     double sig2, double floor2, double dt, double q, double v2, double *scr,
+		     int *nscr)
+{
+	int cut = 0;
+	if (!is_live) {
+		t->on = 0;
+		t->nz = 0;
+		*fresh = 0;
+		return 0;
+	}
+	double R = fmax(sig2, floor2) / (conf > 1e-6 ? conf : 1e-6);
+	if (*fresh) {
+		if (t->nz >= 2)
+			scr[(*nscr)++] = fabs(z - 2 * t->z1 + t->z2);
+		t->z2 = t->z1;
+		t->z1 = z;
+		t->nz++;
+		if (!t->on)
+			rt_track_start(t, z, R, v2);
+		else
+			cut = rt_track_step(t, dt, q, 1, z, R) > RT_DIST_CUT ? 1 : -1;
+	} else {
+		t->nz = 0;
+		if (t->on)
+			rt_track_step(t, dt, q, 0, 0, R);
+	}
+	*fresh = 0;
+	return cut;
+}
+
+/* A cut: most of the tracks updated this frame were surprised by more
+ * than RT_DIST_CUT (sigma^2 units) at once. Not a fast move (a limb) but
+ * the whole body elsewhere (a jump in a take, CMU's T-pose reference
+ * frame, a restarted sender): their rates are meaningless, they start
+ * again at their measurements. */
+static void restart_cut(rt_track *t, int n, const int *surprised, int nsurprised, int nupdated,
+			double sig2, double floor2, double v2)
+{
+	if (nupdated < 8 || 2 * nsurprised <= nupdated)
+		return;
+	for (int k = 0; k < n; k++)
+		if (surprised[k])
+			rt_track_start(&t[k], t[k].z1, fmax(sig2, floor2), v2);
+}
+
+static void filter_step(rt_retargeter *r, int64_t now)
+{
+	rt_dist_state *s = r->dist;
+	const int64_t hold = (int64_t)(r->opt.hold_ms * 1e6);
+	double dt = 0;
+	if (s->t_solve && now > s->t_solve) {
+		/* one step of the usual interval: the median of the last
+		 * RT_DIST_NOISE_N intervals, rounded to 2% steps, so that
+		 * receive-time jitter (a daemon's) changes nothing: a stream
+		 * gives the same poses whatever the transport and the load.
+		 * (Counting the frames a gap lost made a daemon's poses depend
+		 * on its scheduling: measured 11 mm between a local device and
+		 * the same frames over UDP.) */
+		double raw = (double)(now - s->t_solve) * 1e-9;
+		s->dt_ring[s->ndt % RT_DIST_NOISE_N] = raw;
+		s->ndt++;
+		int m = s->ndt < RT_DIST_NOISE_N ? (int)s->ndt : RT_DIST_NOISE_N;
+		double tmp[RT_DIST_NOISE_N];
+		memcpy(tmp, s->dt_ring, sizeof(double) * (size_t)m);
+		double med = rt_track_select(tmp, m, m / 2);
+		s->dt_nom = exp(0.02 * round(log(med) / 0.02));
+		dt = s->dt_nom;
+	}
+	s->t_solve = now;
+	if (s->frame_time > 0)
+		dt = s->dt_nom = s->frame_time;
+	const double floor2 = 1e-12 * s->v2;
+	int n = 0;
+	int nup = 0, nsur = 0;
+	for (int k = 0; k < s->npairs; k++) {
+		s->cut[k] = 0;
+		if (s->kind[k] == 1)
+			continue;
+		int c = track_one(&s->trk[k], &s->fresh[k], live(s->t_meas[k], s->conf[k], now, hold),
+				  s->meas[k], s->conf[k], s->ne.sig2, floor2, dt, s->q, s->v2, s->scr,
+				  &n);
+		nup += c != 0;
+		nsur += c > 0;
+		s->cut[k] = c > 0;
+	}
+	restart_cut(s->trk, s->npairs, s->cut, nsur, nup, s->ne.sig2, floor2, s->v2);
+	noise_update(&s->ne, s->scr, n);
+	if (s->nanchors) {
+		n = 0;
+		for (int q = 0; q < s->np; q++)
+			for (int a = 0; a < s->nanchors; a++) {
+				int k = q * RT_MAX_ANCHORS + a;
+				track_one(&s->atrk[k], &s->afresh[k], live(s->at[k], s->ac[k], now, hold),
+					  s->ar[k], s->ac[k], s->ane.sig2, floor2, dt, s->q, s->v2, s->scr,
+					  &n);
+			}
+		noise_update(&s->ane, s->scr, n);
+	}
+}
+
+/* The wearer's pose r->p through the per-point tracks. */
+static void pose_filter(rt_retargeter *r, int64_t now)
+{
+	rt_dist_state *s = r->dist;
+	(void)now;
+	const double dt = s->dt_nom > 0 ? s->dt_nom : 0;
+	const double floor2 = 1e-12 * s->v2;
+	int n = 0;
+	double (*y)[3] = r->p;
+	int nup = 0, nsur = 0;
+	for (int q = 0; q < s->np; q++)
+		for (int i = 0; i < 3; i++) {
+			unsigned char fr = 1;
+			int c = track_one(&s->ytrk[q * 3 + i], &fr, 1, y[q][i], 1, s->yne.sig2, floor2,
+					  dt, s->yq, s->v2, s->scr, &n);
+			nup += c != 0;
+			nsur += c > 0;
+			s->cut[q * 3 + i] = c > 0;
+		}
+	restart_cut(s->ytrk, s->np * 3, s->cut, nsur, nup, s->yne.sig2, floor2, s->v2);
+	for (int q = 0; q < s->np; q++)
+		for (int i = 0; i < 3; i++)
+			y[q][i] = s->ytrk[q * 3 + i].x;
+	noise_update(&s->yne, s->scr, n);
+}
+
+/* A measured distance longer than the solved pose says by more than the
+ * noise is a path around the body (UWB: the body blocks the line of
+ * sight, the pulse goes around it) or a reflection: never shorter. Its
+ * next frame's weight is cut by the Cauchy factor of that excess in units
+ * of RT_DIST_ROBUST sigma. Measured on the UWB model (Bandai walk, mean
+ * joint error): 5.2 cm without, see README with. */
+#define RT_DIST_ROBUST 3.0
+static void robust_update(rt_retargeter *r)
+{
+	rt_dist_state *s = r->dist;
+	const double sig = sqrt(fmax(s->ne.sig2, 1e-12 * s->v2)) * RT_DIST_ROBUST;
+	for (int k = 0; k < s->npairs; k++) {
+		if (s->kind[k] == 1 || !s->trk[k].on) {
+			s->rob[k] = 1;
+			continue;
+		}
+		double e = s->trk[k].x - rt_v3dist(r->p[s->pu[k]], r->p[s->pv[k]]);
+		double x = e > 0 ? e / sig : 0;
+		s->rob[k] = 1 / (1 + x * x);
+	}
+}
+
 /* The wearer's problem of this frame: the measured distances as they are,
  * the wearer's bones, the rest-pose prior. Counts each point's live
  * measurements (s->deg). Returns the live pairs. */
@@ -403,8 +703,9 @@ static int build_source(rt_retargeter *r, int64_t now)
 			d = rig->tau_src[k];
 			w = rig->w[k];
 		} else if (live(s->t_meas[k], s->conf[k], now, hold)) {
-			d = s->meas[k];
-			w = contact(rig->w[k] * s->conf[k], d, rig->tau_src[k], r->opt.contact_gain);
+			d = s->trk[k].x;
+			w = contact(rig->w[k] * s->conf[k] * s->rob[k], d, rig->tau_src[k],
+				    r->opt.contact_gain);
 			nlive++;
 			s->deg[s->pu[k]]++;
 			s->deg[s->pv[k]]++;
@@ -419,30 +720,22 @@ static int build_source(rt_retargeter *r, int64_t now)
 	return nlive;
 }
 
-/* The target's problem: measured pairs normalised with the wearer's tau
- * and denormalised with the target's (eq. 4), the target's bones, and the
- * prior on pairs two bones apart taken from the wearer's pose estimate
- * r->p (denormalised the same way). */
-static void build_target(rt_retargeter *r, int64_t now)
+/* The target's problem: a position stream's, with the wearer's filtered
+ * pose r->p as the source points (eqs. 1-4 on all pairs, the contact
+ * factor). Measured (default suit, 5 mm, 10% dropout, mean joint error
+ * after a rigid fit): against eq. 4 on the measured pairs with the weak
+ * prior elsewhere, 1.13 -> 0.81 cm on CMU 13_29, 1.26 -> 1.06 on the
+ * Bandai walk, 1.35 -> 0.81 on 131_01: the wearer's pose is the
+ * least-squares fit of all the measurements and of the body, better than
+ * any one of them, and the problem then has no pair without a weight. */
+static void build_target(rt_retargeter *r)
 {
 	const rt_rig *rig = r->rig;
-	rt_dist_state *s = r->dist;
-	const int64_t hold = (int64_t)(r->opt.hold_ms * 1e6);
-	for (int k = 0; k < rig->npairs; k++) {
-		double w = 0, d = 0;
-		if (s->kind[k] == 1) {
-			d = rig->tau_tgt[k];
-			w = rig->w[k];
-		} else if (live(s->t_meas[k], s->conf[k], now, hold)) {
-			d = rig->ratio[k] * s->meas[k] + rig->fixed[k];
-			w = contact(rig->w[k] * s->conf[k], d, rig->tau_tgt[k], r->opt.contact_gain);
-		} else if (s->kind[k] == 2) {
-			d = rig->ratio[k] * rt_v3dist(r->p[s->pu[k]], r->p[s->pv[k]]) + rig->fixed[k];
-			w = RT_DIST_PRIOR * rig->w[k];
-		}
-		r->d[k] = d;
-		r->wf[k] = w;
-	}
+	rt_rig_target_distances(rig, (const double(*)[3])r->p, r->d);
+	for (int k = 0; k < rig->npairs; k++)
+		r->wf[k] = rig->path_pts[k] >= 3 ? contact(rig->w[k], r->d[k], rig->tau_tgt[k],
+							   r->opt.contact_gain)
+						 : rig->w[k];
 	rt_solver_set_weights(&r->solver, r->wf);
 }
 
@@ -529,7 +822,12 @@ static int multilaterate(rt_dist_state *s, int64_t now, int64_t hold)
 {
 	int placed = 0;
 	for (int q = 0; q < s->np; q++) {
-		const double *rr = &s->ar[q * RT_MAX_ANCHORS], *cc = &s->ac[q * RT_MAX_ANCHORS];
+		const double *cc = &s->ac[q * RT_MAX_ANCHORS];
+		double rr[RT_MAX_ANCHORS];
+		for (int k = 0; k < s->nanchors; k++) {
+			const rt_track *t = &s->atrk[q * RT_MAX_ANCHORS + k];
+			rr[k] = t->on ? t->x : s->ar[q * RT_MAX_ANCHORS + k];
+		}
 		const int64_t *tt = &s->at[q * RT_MAX_ANCHORS];
 		int idx[RT_MAX_ANCHORS], m = 0;
 		for (int k = 0; k < s->nanchors; k++)
@@ -1082,23 +1380,32 @@ int rt_retarget_dist_solve(rt_retargeter *r, int64_t t_ns, double *tgt_frame,
 	 * the prediction) */
 	memcpy(s->y_prev, r->p_prev, sizeof(double[3]) * (size_t)np);
 	memcpy(r->p_prev, r->p, sizeof(double[3]) * (size_t)np);
+	filter_step(r, t_ns);
 	fs.pairs_measured = build_source(r, t_ns);
 	rt_solve_info info;
 	int rc = solve_wearer(r, first, deadline, &info);
 	if (rc)
 		return rc;
 	s->prev_stress = info.stress;
+	robust_update(r);
 	fs.anchored = place(r, s->ref, first, t_ns, &fs.flips_repaired);
+	{
+		memcpy(s->yraw, r->p, sizeof(double[3]) * (size_t)np);
+		memcpy(s->yrawprev, r->p_prev, sizeof(double[3]) * (size_t)np);
+		pose_filter(r, t_ns);
+		if (!first)
+			memcpy(r->p_prev, s->yfprev, sizeof(double[3]) * (size_t)np);
+	}
 	int src_iters = info.iterations, src_deadline = info.deadline_hit;
 
 	/* 2. the target, from the measured distances (eq. 4), exactly as a
 	 * position stream's frame from there on: warm start predicted by the
 	 * wearer's motion, temporal term, alignment to the wearer's pose,
 	 * limb repair */
-	build_target(r, t_ns);
+	build_target(r);
 	rt_frame_stats ts;
 	memset(&ts, 0, sizeof ts);
-	rc = rt_retarget_solve_points(r, NULL, t0, t0, RT_DIST_TEMPORAL * r->opt.temporal, &ts);
+	rc = rt_retarget_solve_points(r, NULL, t0, t0, r->opt.temporal, &ts);
 	if (rc)
 		return rc;
 	fs.iterations = ts.iterations + src_iters;
@@ -1107,6 +1414,11 @@ int rt_retarget_dist_solve(rt_retargeter *r, int64_t t_ns, double *tgt_frame,
 	fs.stress = ts.stress;
 	fs.converged = ts.converged;
 	fs.solve_us = ts.solve_us;
+	{
+		memcpy(s->yfprev, r->p, sizeof(double[3]) * (size_t)np);
+		memcpy(r->p, s->yraw, sizeof(double[3]) * (size_t)np);
+		memcpy(r->p_prev, s->yrawprev, sizeof(double[3]) * (size_t)np);
+	}
 	rt_pose_rotations(rig, NULL, (const double(*)[3])r->x, tgt_frame);
 	r->frames++;
 	fs.frame_us = (double)(rt_now_ns() - t0) / 1e3;

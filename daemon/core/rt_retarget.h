@@ -147,6 +147,12 @@ typedef struct rt_dist_meas {
 int rt_retargeter_set_anchors(rt_retargeter *r, int n, const double (*pos)[3],
 			      rt_err *err);
 
+/* The source's frame time in seconds (0: unknown, the default): the
+ * temporal model of the distances steps by it once a solved frame.
+ * Unknown, it is learned from the solve times (the median interval).
+ * Setup only. Returns 0 or RT_ERR_INVALID (negative or not finite). */
+int rt_retargeter_set_frame_time(rt_retargeter *r, double seconds, rt_err *err);
+
 /* Take in measurements at time t_ns (any clock, monotonic per stream):
  * each replaces the held value of its pair. Pairs of two joints at the
  * same point (a zero-length bone) and bone pairs (the skeleton knows their

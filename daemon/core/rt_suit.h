@@ -100,6 +100,19 @@ typedef struct rt_suit_eval {
 	long flips;		/* mirror images caught */
 	long anchored_frames;
 	double joint_err[RT_MAX_JOINTS]; /* mean aligned error of each target joint */
+	/* temporal figures, against the pose retargeted from positions: */
+	double jitter_ratio;	/* mean joint acceleration, ours / theirs */
+	double latency_frames;	/* the lag (quarter frames, 0..4) at which
+				   ours is closest to theirs, after a rigid fit */
+	long mirrored_frames;	/* frames with a hinge mirrored against
+				   theirs (rt_hinge_mirrored, after a rigid fit) */
+	double blocked;		/* uwb: fraction of links blocked by the body */
+	/* cost, the two side by side frame by frame (the same load): the
+	 * thread's CPU time of a whole frame (rt_retarget_frame /
+	 * rt_retarget_distances: no time lost to other work on a loaded
+	 * machine), p50, p99 (frames after the first) and the first frame,
+	 * microseconds */
+	double pos_us[3], dist_us[3];
 } rt_suit_eval;
 
 /* Run it over frames [0, nframes) of motion (the rig's source channels)
@@ -109,5 +122,12 @@ int rt_suit_evaluate(const rt_rig *rig, const rt_retarget_opts *o, const rt_suit
 		     const double *motion, int nframes, double frame_time, double sigma,
 		     double dropout, uint64_t seed, double metres_per_unit,
 		     rt_suit_eval *out, rt_err *err);
+/* The same with a noise model (rt_sensor_model.h); ns->units_per_m and
+ * ns->frame_time as for rt_sensor_init. */
+struct rt_noise_spec;
+int rt_suit_evaluate_model(const rt_rig *rig, const rt_retarget_opts *o, const rt_suit *suit,
+			   const double *motion, int nframes, double frame_time,
+			   const struct rt_noise_spec *ns, double metres_per_unit,
+			   rt_suit_eval *out, rt_err *err);
 
 #endif

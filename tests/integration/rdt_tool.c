@@ -394,7 +394,9 @@ static int suitref(const char *src, double mpu, const char *scale, double noise_
 	o.budget_ms = 0;
 	rt_retargeter r;
 	if (rt_retargeter_init(&r, &rig, &o, &err) ||
-	    rt_retargeter_set_anchors(&r, suit.nanchors, (const double(*)[3])anc, &err)) {
+	    rt_retargeter_set_anchors(&r, suit.nanchors, (const double(*)[3])anc, &err) ||
+	    /* as the daemon: the announced frame time (float on the wire) */
+	    rt_retargeter_set_frame_time(&r, (float)b.frame_time, &err)) {
 		fprintf(stderr, "suitref: %s\n", err.msg);
 		return 1;
 	}

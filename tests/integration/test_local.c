@@ -117,6 +117,10 @@ int main(int argc, char **argv)
 		  s ? s->rig_error : err.msg);
 	if (!s)
 		return 1;
+	/* the UDP stream has the take's frame time from its announcement, a
+	 * device the rate it is set to ([device] rate_hz): the same here */
+	if (s)
+		s->rate_frame_time = (float)snd.bvh.frame_time;
 	rdt_sender_suit_anchors(&snd, &suit);
 	drive(10);
 	rd_stream *su = rd_stream_find(&D, "udp");

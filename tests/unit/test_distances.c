@@ -20,7 +20,9 @@
 
 #include "rt_bvh.h"
 #include "rt_math.h"
+#include "rt_sensor_model.h"
 #include "rt_suit.h"
+#include "rt_track.h"
 
 #define CMU_M 0.056444 /* metres per CMU unit */
 
@@ -302,6 +304,137 @@ static void test_hold(void **state)
 	rt_bvh_free(&b);
 }
 
+
+/* ------------------------------------------------------ temporal model */
+
+/* One distance track (rt_track.h) as rt_dist.c runs it, on a synthetic
+ * signal at 120 Hz with N(0, 1 cm^2) noise: a ramp is followed without
+ * lag, a still value is smoothed, and a sudden move is caught at once. */
+static void test_track(void **state)
+{
+	(void)state;
+	const double dt = 1.0 / 120, sig = 0.01, q = 4; /* q: 1 x (2 m)^2 */
+	rt_suit_rng g;
+	rt_suit_rng_seed(&g, 5);
+	rt_track t;
+	/* a ramp at 0.5 m/s */
+	double e = 0, zr = 0;
+	for (int i = 0; i < 240; i++) {
+		double truth = 0.5 * i * dt, z = truth + sig * rt_suit_rng_gauss(&g);
+		if (i == 0)
+			rt_track_start(&t, z, sig * sig, 4);
+		else
+			rt_track_step(&t, dt, q, 1, z, sig * sig);
+		if (i >= 120) {
+			e += (t.x - truth) / 120;
+			zr += fabs(z - truth) / 120;
+		}
+	}
+	print_message("track: ramp: mean error %.2f mm (raw %.2f mm), rate %.3f m/s\n", 1e3 * e,
+		      1e3 * zr, t.v);
+	/* no lag: the mean error (signed) is noise, not a delay of 0.5 m/s */
+	assert_true(fabs(e) < 0.002);
+	assert_true(fabs(t.v - 0.5) < 0.1);
+	/* still, then a jump of 20 cm */
+	double acc_x = 0, acc_z = 0, x1 = 0, x2 = 0, z1 = 0, z2 = 0;
+	rt_track_start(&t, 0, sig * sig, 4);
+	int caught = -1;
+	for (int i = 1; i < 400; i++) {
+		double truth = i < 300 ? 0 : 0.2, z = truth + sig * rt_suit_rng_gauss(&g);
+		rt_track_step(&t, dt, q, 1, z, sig * sig);
+		if (i >= 100 && i < 300) {
+			acc_x += fabs(t.x - 2 * x1 + x2);
+			acc_z += fabs(z - 2 * z1 + z2);
+		}
+		if (i >= 300 && caught < 0 && fabs(t.x - 0.2) < 3 * sig)
+			caught = i - 300;
+		x2 = x1;
+		x1 = t.x;
+		z2 = z1;
+		z1 = z;
+	}
+	print_message("track: at rest, second difference %.3f of the raw one's; a 20 cm jump "
+		      "within 3 sigma after %d frames\n",
+		      acc_x / acc_z, caught);
+	assert_true(acc_x / acc_z < 0.4); /* measured 0.275 */
+	assert_true(caught >= 0 && caught <= 2);
+	/* quickselect */
+	double a[] = {5, 1, 4, 1, 5, 9, 2, 6, 5, 3};
+	assert_true(rt_track_select(a, 10, 0) == 1 && rt_track_select(a, 10, 4) == 4 &&
+		    rt_track_select(a, 10, 9) == 9);
+}
+
+/* The UWB model: deterministic from the seed; bodies block links and
+ * make them longer, never shorter beyond the noise; dropouts come in
+ * bursts. */
+static void test_uwb(void **state)
+{
+	(void)state;
+	rt_bvh b;
+	rt_err err;
+	load(RT_TEST_DATA "/cmu-mb_13_29-short.bvh", &b);
+	rt_suit suit;
+	assert_int_equal(rt_suit_layout(&suit, &b.skel, "default", &err), 0);
+	rt_noise_spec ns = {RT_NOISE_UWB, 0, 0.05, 1 / CMU_M, b.frame_time, 11};
+	static rt_sensor m1, m2, m3;
+	assert_int_equal(rt_sensor_init(&m1, &suit, &b.skel, &ns, &err), 0);
+	assert_int_equal(rt_sensor_init(&m2, &suit, &b.skel, &ns, &err), 0);
+	ns.seed = 12;
+	assert_int_equal(rt_sensor_init(&m3, &suit, &b.skel, &ns, &err), 0);
+	static rt_dist_meas a[RT_SUIT_MAX_MEAS], c[RT_SUIT_MAX_MEAS], d[RT_SUIT_MAX_MEAS];
+	double pos[RT_MAX_JOINTS][3];
+	int same = 1, differ = 0, runs = 0, longest = 0;
+	int run[RT_SUIT_MAX_NODES] = {0};
+	double err_sum = 0, err_n = 0, big = 0;
+	for (int f = 0; f < b.nframes; f++) {
+		rt_skel_fk(&b.skel, b.motion + (size_t)f * b.skel.nchannels, pos, NULL, NULL);
+		int n1 = rt_sensor_measure(&m1, &suit, (const double(*)[3])pos, a, RT_SUIT_MAX_MEAS);
+		int n2 = rt_sensor_measure(&m2, &suit, (const double(*)[3])pos, c, RT_SUIT_MAX_MEAS);
+		int n3 = rt_sensor_measure(&m3, &suit, (const double(*)[3])pos, d, RT_SUIT_MAX_MEAS);
+		same &= n1 == n2 && !memcmp(a, c, sizeof a[0] * (size_t)n1);
+		differ |= n1 != n3 || memcmp(a, d, sizeof a[0] * (size_t)n1);
+		int seen[RT_SUIT_MAX_NODES] = {0};
+		for (int i = 0; i < n1; i++) {
+			double e = (a[i].d - rt_v3dist(pos[a[i].a], pos[a[i].b])) * CMU_M;
+			err_sum += e;
+			err_n++;
+			big += e > 0.09; /* past 3 sigma of the noisiest link */
+			seen[rt_suit_node_of(&suit, a[i].a)] = seen[rt_suit_node_of(&suit, a[i].b)] = 1;
+		}
+		for (int k = 0; k < suit.nnodes; k++) {
+			if (!seen[k]) {
+				run[k]++;
+				continue;
+			}
+			if (run[k] >= 5)
+				runs++;
+			longest = run[k] > longest ? run[k] : longest;
+			run[k] = 0;
+		}
+	}
+	print_message("uwb: mean error %+.1f mm, %.1f%% past 9 cm, %.1f%% of links blocked; %d "
+		      "bursts of 5 frames or more (the longest %d) with every link of a node lost\n",
+		      1e3 * err_sum / err_n, 100 * big / err_n,
+		      100.0 * (double)m1.blocked / (b.nframes * suit.npairs), runs, longest);
+	assert_true(same && differ);
+	assert_true(err_sum / err_n > 0.005);	   /* biased long */
+	assert_true(big / err_n > 0.01 && big / err_n < 0.5);
+	assert_true(runs >= 2);
+	/* gauss through the same interface is rt_suit_measure */
+	rt_noise_spec gs = {RT_NOISE_GAUSS, 0.1, 0.1, 1 / CMU_M, b.frame_time, 3};
+	assert_int_equal(rt_sensor_init(&m1, &suit, &b.skel, &gs, &err), 0);
+	rt_suit_rng g;
+	rt_suit_rng_seed(&g, 3);
+	int n1 = rt_sensor_measure(&m1, &suit, (const double(*)[3])pos, a, RT_SUIT_MAX_MEAS);
+	int n2 = rt_suit_measure(&suit, (const double(*)[3])pos, 0.1, 0.1, &g, c, RT_SUIT_MAX_MEAS);
+	assert_true(n1 == n2 && !memcmp(a, c, sizeof a[0] * (size_t)n1));
+	rt_noise_kind k;
+	assert_int_equal(rt_noise_kind_parse("uwb", &k, &err), 0);
+	assert_int_equal(k, RT_NOISE_UWB);
+	assert_int_equal(rt_noise_kind_parse("laser", &k, &err), RT_ERR_PARSE);
+	rt_bvh_free(&b);
+}
+
 /* ---------------------------------------------------------------- quality */
 
 static void quality(const char *path, const char *scale, double metres_per_unit,
@@ -440,7 +573,8 @@ int main(void)
 		cmocka_unit_test(test_refused_batches), cmocka_unit_test(test_hold),
 		cmocka_unit_test(test_quality_cmu),	cmocka_unit_test(test_quality_slash),
 		cmocka_unit_test(test_quality_walk),	cmocka_unit_test(test_quality_kick),
-		cmocka_unit_test(test_body_frame),
+		cmocka_unit_test(test_body_frame),	cmocka_unit_test(test_track),
+		cmocka_unit_test(test_uwb),
 	};
 	return cmocka_run_group_tests(tests, NULL, NULL);
 }

@@ -30,9 +30,10 @@ double rt_track_step(rt_track *t, double dt, double q, int fresh, double z, doub
 			/* a move the model did not expect: as much more process
 			 * noise (of the model's shape) as it takes for this
 			 * innovation to be a normal one, S grown to nu^2 / GATE.
-			 * (Scaling q by the excess only, a gentler rule: the
-			 * jitter ratio on CMU 13_29 5.4 against 6.8, but the
-			 * start of its jumping jacks 2.1 cm against 1.05.) */
+			 * (Scaling q by the excess only, a gentler rule, at a
+			 * 3-sigma gate: the jitter ratio on CMU 13_29 5.4
+			 * against 6.8, but the start of its jumping jacks 2.1 cm
+			 * against 1.05.) */
 			double boost = q00 > 0 ? (fmin(nis / RT_TRACK_GATE, RT_TRACK_MAX_BOOST) - 1) * S / q00 : 0;
 			p00 += boost * q00;
 			p01 += boost * q01;

@@ -23,8 +23,13 @@
 
 #include <stdint.h>
 
-/* A normalised innovation squared above this (in units of S) counts as a
- * move the process noise did not expect. */
+/* A normalised innovation squared above this (in units of S: 5 sigma)
+ * counts as a move the process noise did not expect; noise alone gets
+ * there once in 1.7 million samples. Measured against 9 (3 sigma, once
+ * in 370: 136 tracks at 120 Hz follow a noise sample fully every few
+ * frames): jitter ratio 6.0 against 6.8 on CMU 13_29 (5 mm noise), mean
+ * joint error 0.79 against 0.77 cm, 1.29 against 1.05 cm on its bundled
+ * cut. */
 #define RT_TRACK_GATE 25.0
 /* and scales the step's process noise by at most this */
 #define RT_TRACK_MAX_BOOST 1e4

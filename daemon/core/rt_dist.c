@@ -176,6 +176,7 @@ typedef struct rt_dist_state {
 
 static void chiral_setup(const rt_rig *rig, rt_dist_state *s);
 static void filter_reset(rt_dist_state *s);
+static int64_t hold_clock(const rt_retargeter *r, int64_t t_ns);
 
 static void rest_points(const rt_rig *rig, double (*pts)[3])
 {
@@ -430,6 +431,7 @@ int rt_retarget_dist_update(rt_retargeter *r, const rt_dist_meas *m, int n, int6
 					  "measurement %d (%d-%d): confidence %g is not in [0, 1]", i,
 					  e->a, e->b, e->conf);
 	}
+	const int64_t th = hold_clock(r, t_ns);
 	for (int i = 0; i < n; i++) {
 		const rt_dist_meas *e = &m[i];
 		if (e->conf <= 0)
@@ -441,7 +443,7 @@ int rt_retarget_dist_update(rt_retargeter *r, const rt_dist_meas *m, int n, int6
 			int k = u * RT_MAX_ANCHORS + RT_ANCHOR_INDEX(e->b);
 			s->ar[k] = e->d;
 			s->ac[k] = e->conf;
-			s->at[k] = t_ns;
+			s->at[k] = th;
 			s->afresh[k] = 1;
 			continue;
 		}
@@ -453,13 +455,36 @@ int rt_retarget_dist_update(rt_retargeter *r, const rt_dist_meas *m, int n, int6
 			continue; /* a bone: the skeleton knows it better */
 		s->meas[k] = e->d;
 		s->conf[k] = e->conf;
-		s->t_meas[k] = t_ns;
+		s->t_meas[k] = th;
 		s->fresh[k] = 1;
 	}
 	return 0;
 }
 
 /* ---------------------------------------------------------------- solve */
+
+/* The hold time; with a frame time, half a frame more: a pair missing
+ * for hold_ms exactly (12 frames at 120 Hz for 100 ms) is then held
+ * whatever the jitter of the times it is stamped with (a daemon's
+ * receive times), not dropped on one transport and kept on another. */
+static int64_t hold_ns(const rt_retargeter *r)
+{
+	double ft = r->dist->frame_time;
+	return (int64_t)(r->opt.hold_ms * 1e6 + (ft > 0 ? 0.5 * ft * 1e9 : 0));
+}
+
+/* The clock measurements are held by: with a frame time, the frames
+ * solved (the frame about to be solved, times the frame time), so that a
+ * pair is held for the same frames whatever the times it came with (a
+ * daemon's receive times jitter under load, and a burst of dropouts
+ * longer than the hold time made a daemon drop a pair a frame earlier or
+ * later than the same measurements in-process: measured 15 mm apart on
+ * a loaded machine with the UWB model); without one, the times given. */
+static int64_t hold_clock(const rt_retargeter *r, int64_t t_ns)
+{
+	double ft = r->dist->frame_time;
+	return ft > 0 ? (int64_t)llround((double)r->frames * ft * 1e9) : t_ns;
+}
 
 static inline int live(int64_t t, double c, int64_t now, int64_t hold)
 {
@@ -587,7 +612,7 @@ static void restart_cut(rt_track *t, int n, const int *surprised, int nsurprised
 static void filter_step(rt_retargeter *r, int64_t now)
 {
 	rt_dist_state *s = r->dist;
-	const int64_t hold = (int64_t)(r->opt.hold_ms * 1e6);
+	const int64_t hold = hold_ns(r);
 	double dt = 0;
 	if (s->t_solve && now > s->t_solve) {
 		/* one step of the usual interval: the median of the last
@@ -694,7 +719,7 @@ static int build_source(rt_retargeter *r, int64_t now)
 {
 	const rt_rig *rig = r->rig;
 	rt_dist_state *s = r->dist;
-	const int64_t hold = (int64_t)(r->opt.hold_ms * 1e6);
+	const int64_t hold = hold_ns(r);
 	int nlive = 0;
 	memset(s->deg, 0, sizeof(int) * (size_t)rig->np);
 	for (int k = 0; k < rig->npairs; k++) {
@@ -1263,7 +1288,7 @@ static int place(rt_retargeter *r, double (*ref)[3], int first, int64_t now, int
 	const int np = rig->np;
 	double (*y)[3] = r->p;
 	if (s->nanchors >= 3) {
-		const int64_t hold = (int64_t)(r->opt.hold_ms * 1e6);
+		const int64_t hold = hold_ns(r);
 		int placed = multilaterate(s, now, hold);
 		if (placed >= 3) {
 			double w[RT_MAX_POINTS];
@@ -1380,15 +1405,16 @@ int rt_retarget_dist_solve(rt_retargeter *r, int64_t t_ns, double *tgt_frame,
 	 * the prediction) */
 	memcpy(s->y_prev, r->p_prev, sizeof(double[3]) * (size_t)np);
 	memcpy(r->p_prev, r->p, sizeof(double[3]) * (size_t)np);
-	filter_step(r, t_ns);
-	fs.pairs_measured = build_source(r, t_ns);
+	const int64_t th = hold_clock(r, t_ns);
+	filter_step(r, th);
+	fs.pairs_measured = build_source(r, th);
 	rt_solve_info info;
 	int rc = solve_wearer(r, first, deadline, &info);
 	if (rc)
 		return rc;
 	s->prev_stress = info.stress;
 	robust_update(r);
-	fs.anchored = place(r, s->ref, first, t_ns, &fs.flips_repaired);
+	fs.anchored = place(r, s->ref, first, th, &fs.flips_repaired);
 	{
 		memcpy(s->yraw, r->p, sizeof(double[3]) * (size_t)np);
 		memcpy(s->yrawprev, r->p_prev, sizeof(double[3]) * (size_t)np);

@@ -148,9 +148,13 @@ int rt_retargeter_set_anchors(rt_retargeter *r, int n, const double (*pos)[3],
 			      rt_err *err);
 
 /* The source's frame time in seconds (0: unknown, the default): the
- * temporal model of the distances steps by it once a solved frame.
- * Unknown, it is learned from the solve times (the median interval).
- * Setup only. Returns 0 or RT_ERR_INVALID (negative or not finite). */
+ * temporal model of the distances steps by it once a solved frame, and
+ * hold_ms counts in solved frames of it (a pair is held while it was
+ * measured at most hold_ms + half a frame before the frame solved), so
+ * that the times measurements come with (receive times) change nothing.
+ * Unknown, the step is learned from the solve times (the median
+ * interval) and hold_ms is judged on the times given. Setup only.
+ * Returns 0 or RT_ERR_INVALID (negative or not finite). */
 int rt_retargeter_set_frame_time(rt_retargeter *r, double seconds, rt_err *err);
 
 /* Take in measurements at time t_ns (any clock, monotonic per stream):

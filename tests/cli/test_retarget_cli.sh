@@ -103,6 +103,16 @@ if "$bin" "$src" -o "$tmp/d.bvh" --scale '*ForeArm=1.35' --distances default --u
   "$bin" "$src" -o "$tmp/d4.bvh" --distances default --units cmu --noise-mm 5 --seed 10 -q --budget-ms 0
 cmp -s "$tmp/d2.bvh" "$tmp/d3.bvh" && ok "--seed reproduces" || ko "--seed reproduces"
 cmp -s "$tmp/d2.bvh" "$tmp/d4.bvh" && ko "--seed changes the noise" || ok "--seed changes the noise"
+# the UWB model: reproducible, reported, links blocked by the body
+"$bin" "$src" -o "$tmp/u1.bvh" --distances default --units cmu --noise-model uwb --seed 9 -q --budget-ms 0 &&
+  "$bin" "$src" -o "$tmp/u2.bvh" --distances default --units cmu --noise-model uwb --seed 9 -q --budget-ms 0 &&
+  cmp -s "$tmp/u1.bvh" "$tmp/u2.bvh" && ! cmp -s "$tmp/u1.bvh" "$tmp/d2.bvh" &&
+  ok "--noise-model uwb reproduces" || ko "--noise-model uwb reproduces"
+if "$bin" "$src" -o "$tmp/u3.bvh" --distances default --units cmu --noise-model uwb --dropout 0.1 \
+    --report -q --budget-ms 0 >"$tmp/uwb" 2>"$tmp/stderr" &&
+  awk '/noise uwb \(/ {gsub(/[(%]/, "", $11); b = $11 + 0} END {exit !(b > 5 && b < 95)}' "$tmp/uwb" &&
+  grep -q "jitter ratio .* lag" "$tmp/uwb"; then
+  ok "--noise-model uwb --report"; else ko "--noise-model uwb --report: $(cat "$tmp/uwb" "$tmp/stderr")"; fi
 printf 'Hips Head\nHead LeftHand\nLeftHand Hips\nLeftFoot Head\n' >"$tmp/pairs.txt"
 "$bin" "$src" -o "$tmp/d5.bvh" --distances "@$tmp/pairs.txt" -q --budget-ms 0 && ok "--distances @FILE" || ko "--distances @FILE"
 
@@ -172,6 +182,10 @@ expect_bad "--anchors without --distances" "need --distances" "$src" --anchors d
 expect_bad "bad --anchors" "anchor 2" "$src" --distances default --units cm --anchors '0,1,0;1,2'
 expect_bad "bad --dropout" "probability" "$src" --distances default --dropout 1.5
 expect_bad "bad --units" "units" "$src" --distances default --units furlongs
+expect_bad "bad --noise-model" "gauss or uwb" "$src" --distances default --units cmu --noise-model laser
+expect_bad "--noise-model uwb without --units" "units" "$src" --distances default --noise-model uwb
+expect_bad "--noise-model uwb with --noise-mm" "noise-mm" "$src" --distances default --units cmu --noise-model uwb --noise-mm 5
+expect_bad "--noise-model without --distances" "needs --distances" "$src" --noise-model uwb
 printf 'Hips Head LeftHand\n' >"$tmp/badpairs.txt"
 expect_bad "bad pairs file" "badpairs.txt:1:" "$src" --distances "@$tmp/badpairs.txt"
 printf 'Hips Hips\nnonsense\n' >"$tmp/bad.map"

@@ -27,7 +27,8 @@
  *   rdt-tool suitref SRC.bvh M_PER_UNIT SCALE NOISE_MM DROPOUT ANCHORS SEED OUT.jsonl
  * [SOLVED.jsonl] what retargetd should publish for `retarget-send SRC --distances default
  * --noise-mm NOISE_MM --dropout DROPOUT [--anchors ANCHORS]
- *       --seed SEED` (ANCHORS "none" for no --anchors) into a daemon run with
+ *       --seed SEED` (ANCHORS "none" for no --anchors; NOISE_MM "uwb" for
+ *       --noise-model uwb) into a daemon run with
  *       --scale SCALE ("none": none): the same simulated measurements, as
  *       the wire carries them (floats), retargeted in-process by the core
  *       on the rig the daemon builds (the announced skeleton, legs from its
@@ -57,6 +58,7 @@
 #include "rt_bvh.h"
 #include "rt_math.h"
 #include "rt_rig.h"
+#include "rt_sensor_model.h"
 #include "rt_suit.h"
 #include "rt_wire.h"
 
@@ -400,9 +402,15 @@ static int suitref(const char *src, double mpu, const char *scale, double noise_
 		fprintf(stderr, "suitref: %s\n", err.msg);
 		return 1;
 	}
-	rt_suit_rng g;
-	rt_suit_rng_seed(&g, seed);
-	double sigma = noise_mm * 1e-3 / mpu;
+	/* noise_mm < 0: the UWB model, as retarget-send --noise-model uwb */
+	static rt_sensor sensor;
+	rt_noise_spec ns = {noise_mm < 0 ? RT_NOISE_UWB : RT_NOISE_GAUSS,
+			    noise_mm > 0 ? noise_mm * 1e-3 / mpu : 0, dropout, 1 / mpu, b.frame_time,
+			    seed};
+	if (rt_sensor_init(&sensor, &suit, &b.skel, &ns, &err)) {
+		fprintf(stderr, "suitref: %s\n", err.msg);
+		return 1;
+	}
 	double *tf = calloc((size_t)tgt.nchannels + 1, sizeof *tf);
 	FILE *f = fopen(out, "w");
 	if (!f) {
@@ -413,8 +421,7 @@ static int suitref(const char *src, double mpu, const char *scale, double noise_
 	for (int fr = 0; fr < b.nframes; fr++) {
 		rt_skel_fk(&b.skel, b.motion + (size_t)fr * (size_t)b.skel.nchannels, pos, NULL,
 		           end);
-		int n = rt_suit_measure(&suit, (const double(*)[3])pos, sigma, dropout, &g, m,
-		                        RT_SUIT_MAX_MEAS);
+		int n = rt_sensor_measure(&sensor, &suit, (const double(*)[3])pos, m, RT_SUIT_MAX_MEAS);
 		for (int i = 0; i < n; i++) {
 			m[i].d = as_float(m[i].d);
 			m[i].conf = as_float(m[i].conf);
@@ -652,7 +659,8 @@ int main(int argc, char **argv)
 		return posecmp(argv[2], argv[3], atof(argv[4]), argv[5], atof(argv[6]),
 		               argc > 7 ? atoi(argv[7]) : 0);
 	if ((argc == 10 || argc == 11) && !strcmp(argv[1], "suitref"))
-		return suitref(argv[2], atof(argv[3]), argv[4], atof(argv[5]), atof(argv[6]),
+		return suitref(argv[2], atof(argv[3]), argv[4],
+		               strcmp(argv[5], "uwb") ? atof(argv[5]) : -1, atof(argv[6]),
 		               argv[7], strtoull(argv[8], NULL, 0), argv[9],
 		               argc > 10 ? argv[10] : NULL);
 	if (argc == 5 && !strcmp(argv[1], "subset"))

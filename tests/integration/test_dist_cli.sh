@@ -23,7 +23,10 @@
 #   100 ms: a stall that long drops it in the daemon only), and a daemon
 #   more than a frame late may take in a part of the next frame before it
 #   solves one. A unit error (CMU vs cm: x5.6), a node id off by one or
-#   anchors in the wrong axes give tens of centimetres;
+#   anchors in the wrong axes give tens of centimetres; the same with the
+#   UWB-like noise model (--noise-model uwb, with and without anchors:
+#   measured 0.00 mm too, the hold counted in frames of the announced
+#   frame time);
 # - the poses from distances are those from positions up to the distance
 #   solve's error: mean joint error <= 5 cm (aligned, and with anchors in
 #   the room). This is a bound on gross errors only (a wrong joint map, a
@@ -58,10 +61,11 @@ hierarchy() { sed '/^MOTION/,$d' "$1"; }
 
 # ------------------------------------------------- retarget-send's options
 "$send" --help > "$tmp/help"
-check "grep -q -- --distances $tmp/help && grep -q -- --noise-mm $tmp/help && grep -q -- --anchors $tmp/help && grep -q -- --seed $tmp/help" "retarget-send --help: the suit options"
+check "grep -q -- --distances $tmp/help && grep -q -- --noise-mm $tmp/help && grep -q -- --noise-model $tmp/help && grep -q -- --anchors $tmp/help && grep -q -- --seed $tmp/help" "retarget-send --help: the suit options"
 for args in "--noise-mm 5" "--distances default --noise-mm -1" "--distances default --dropout 1.5" \
             "--distances Hips,NoSuchJoint" "--distances default --anchors 1,2" \
-            "--distances @$tmp/none.txt" "--seed 3"; do
+            "--distances @$tmp/none.txt" "--seed 3" "--distances default --noise-model laser" \
+            "--distances default --noise-model uwb --noise-mm 5" "--noise-model uwb"; do
   # shellcheck disable=SC2086
   "$send" "$take" --to 127.0.0.1:9 $args -q 2> "$tmp/err"; rc=$?
   check "[ $rc -eq 2 ] && [ -s $tmp/err ]" "retarget-send $args: refused, exit 2 ($(head -c 100 "$tmp/err" | head -1))"
@@ -94,6 +98,13 @@ check "[ $(counter stream.suit.dist_pairs) -gt 0 ] && [ $(counter stream.suit.di
 check "grep -q 'input distances, 4 anchors' $tmp/status && grep -q 'input positions' $tmp/status" "retargetctl status shows the input kind"
 check "[ -s $tmp/suit.bvh ] && diff <(hierarchy $tmp/pos.bvh) <(hierarchy $tmp/suit.bvh) > /dev/null && diff <(hierarchy $tmp/pos.bvh) <(hierarchy $tmp/suitA.bvh) > /dev/null" "the suits' recordings have the position stream's target skeleton"
 stop_daemon
+# the UWB model (a daemon of their own: the streams above retire while
+# these play)
+start_daemon --scale "$scale" --budget-ms 1000
+take_as suitU --distances default --noise-model uwb --dropout 0.1 --seed 3
+take_as suitUA --distances default --noise-model uwb --dropout 0.1 --anchors default --seed 4
+for s in suitU suitUA; do show $s; check "served $s 241 $tmp/$s.jsonl" "$s: every frame in, every pose out and recorded"; done
+stop_daemon
 
 # the daemon against the core in-process, on the frames it solved
 "$tool" suitref "$take" $cmu "$scale" 5 0.1 none 1 "$tmp/suit-ref.jsonl" "$tmp/suit.jsonl" &&
@@ -102,6 +113,12 @@ check "[ $rc -eq 0 ]" "suit: the daemon's poses are the core's on the same measu
 "$tool" suitref "$take" $cmu "$scale" 5 0.1 default 2 "$tmp/suitA-ref.jsonl" "$tmp/suitA.jsonl" &&
   "$tool" posecmp "$tmp/suitA-ref.jsonl" "$tmp/suitA.jsonl" $cmu room 0.005 2; rc=$?
 check "[ $rc -eq 0 ]" "suitA: the daemon's poses are the core's on the same measurements (in the room, 5 mm)"
+"$tool" suitref "$take" $cmu "$scale" uwb 0.1 none 3 "$tmp/suitU-ref.jsonl" "$tmp/suitU.jsonl" &&
+  "$tool" posecmp "$tmp/suitU-ref.jsonl" "$tmp/suitU.jsonl" $cmu aligned 0.005 2; rc=$?
+check "[ $rc -eq 0 ]" "suitU: the daemon's poses are the core's on the same UWB-model measurements (aligned, 5 mm)"
+"$tool" suitref "$take" $cmu "$scale" uwb 0.1 default 4 "$tmp/suitUA-ref.jsonl" "$tmp/suitUA.jsonl" &&
+  "$tool" posecmp "$tmp/suitUA-ref.jsonl" "$tmp/suitUA.jsonl" $cmu room 0.005 2; rc=$?
+check "[ $rc -eq 0 ]" "suitUA: the daemon's poses are the core's on the same UWB-model measurements (in the room, 5 mm)"
 # against positions (a bound on gross errors)
 "$tool" posecmp "$tmp/pos.jsonl" "$tmp/suit.jsonl" $cmu aligned 0.05 2; rc=$?
 check "[ $rc -eq 0 ]" "suit: the poses are the position stream's up to the solve's error (aligned, 5 cm)"

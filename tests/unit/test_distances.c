@@ -417,9 +417,9 @@ static void test_uwb(void **state)
 		      1e3 * err_sum / err_n, 100 * big / err_n,
 		      100.0 * (double)m1.blocked / (b.nframes * suit.npairs), runs, longest);
 	assert_true(same && differ);
-	assert_true(err_sum / err_n > 0.005);	   /* biased long */
-	assert_true(big / err_n > 0.01 && big / err_n < 0.5);
-	assert_true(runs >= 2);
+	assert_true(err_sum / err_n > 0.005); /* biased long: measured +63 mm */
+	assert_true(big / err_n > 0.01 && big / err_n < 0.5); /* measured 24% */
+	assert_true(runs >= 2); /* measured 5, the longest 50 frames */
 	/* gauss through the same interface is rt_suit_measure */
 	rt_noise_spec gs = {RT_NOISE_GAUSS, 0.1, 0.1, 1 / CMU_M, b.frame_time, 3};
 	assert_int_equal(rt_sensor_init(&m1, &suit, &b.skel, &gs, &err), 0);
@@ -438,7 +438,7 @@ static void test_uwb(void **state)
 /* ---------------------------------------------------------------- quality */
 
 static void quality(const char *path, const char *scale, double metres_per_unit,
-		    double max_aligned, double max_anchored)
+		    double max_aligned, double max_anchored, double max_jitter)
 {
 	rt_bvh b;
 	rt_err err;
@@ -464,8 +464,16 @@ static void quality(const char *path, const char *scale, double metres_per_unit,
 		      "frames placed by them\n",
 		      path, e.frames, suit.nnodes, e.aligned_mean, e.aligned_p95,
 		      ea.unaligned_mean, ea.unaligned_p95, ea.anchored_frames, ea.frames);
+	print_message("  against the position input: jitter ratio %.2f (anchored %.2f), lag %.2f "
+		      "frames, %ld mirrored-limb frames after a rigid fit\n",
+		      e.jitter_ratio, ea.jitter_ratio, e.latency_frames, e.mirrored_frames);
 	assert_true(e.aligned_mean <= max_aligned);
 	assert_true(ea.unaligned_mean <= max_anchored);
+	/* the temporal model's delay is at most a frame (the issue's goal;
+	 * measured 0-0.25), and it smooths: a jitter ratio against the
+	 * position input below max_jitter */
+	assert_true(e.latency_frames <= 1.0);
+	assert_true(e.jitter_ratio <= max_jitter);
 	assert_true(ea.anchored_frames >= ea.frames - 5);
 	/* without anchors the body frame stays put: the root never leaves
 	 * the neighbourhood of the origin (distances cannot see walking) */
@@ -477,28 +485,29 @@ static void quality(const char *path, const char *scale, double metres_per_unit,
 static void test_quality_cmu(void **state)
 {
 	(void)state;
-	quality(RT_TEST_DATA "/cmu-mb_13_29-short.bvh", "*ForeArm=1.35", CMU_M, 0.02, 0.03);
+	quality(RT_TEST_DATA "/cmu-mb_13_29-short.bvh", "*ForeArm=1.35", CMU_M, 0.02, 0.03,
+		6.0 /* measured 4.5; before the temporal model 13 */);
 }
 
 static void test_quality_slash(void **state)
 {
 	(void)state;
 	quality(RT_SHARED_MOCAP "/dataset-1_slash_normal_001.bvh", "LowerArm_*=1.35", 0.01, 0.02,
-		0.03);
+		0.03, 6.0 /* measured 4.4; before 7.5 */);
 }
 
 static void test_quality_walk(void **state)
 {
 	(void)state;
 	quality(RT_SHARED_MOCAP "/dataset-1_walk_normal_001.bvh", "LowerArm_*=1.35", 0.01, 0.02,
-		0.03);
+		0.03, 3.5 /* measured 2.6; before 3.9 */);
 }
 
 static void test_quality_kick(void **state)
 {
 	(void)state;
 	quality(RT_SHARED_MOCAP "/dataset-1_kick_normal_001.bvh", "LowerArm_*=1.35", 0.01, 0.02,
-		0.03);
+		0.03, 2.0 /* measured 1.50; before 2.25 */);
 }
 
 /* The body frame without anchors: continuous (no spin, no mirror): the

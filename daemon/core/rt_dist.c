@@ -700,7 +700,11 @@ static void pose_filter(rt_retargeter *r, int64_t now)
 static void robust_update(rt_retargeter *r)
 {
 	rt_dist_state *s = r->dist;
-	const double sig = sqrt(fmax(s->ne.sig2, 1e-12 * s->v2)) * RT_DIST_ROBUST;
+	/* sigma at least 1e-3 L (2 mm on a body): without noise the excess
+	 * is the solve's own residual, not a path around the body (measured
+	 * at 0 mm on the Bandai walk, 1.8 cm with no floor, against 1.1 at
+	 * 2 mm noise) */
+	const double sig = sqrt(fmax(s->ne.sig2, 1e-6 * s->v2)) * RT_DIST_ROBUST;
 	for (int k = 0; k < s->npairs; k++) {
 		if (s->kind[k] == 1 || !s->trk[k].on) {
 			s->rob[k] = 1;

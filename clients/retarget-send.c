@@ -131,7 +131,8 @@ static int parse_double(const char *s, double *v)
 
 static int parse_args(int argc, char **argv, opts *o)
 {
-	enum { O_UP = 256, O_NOENDS, O_ANNOUNCE, O_DIST, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED, O_NOISE_MODEL };
+	enum { O_UP = 256, O_NOENDS, O_ANNOUNCE, O_DIST, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED,
+	       O_NOISE_MODEL };
 	static const struct option lo[] = {
 		{"to", required_argument, 0, 't'},
 		{"stream", required_argument, 0, 's'},

@@ -4,9 +4,10 @@
  * distances and weights. What a suit measures is a sparse, noisy subset of
  * the source EDM. Each frame is solved in two steps:
  *
- *  1. The wearer's pose y from the raw distances (wearer bones, measured
- *     pairs weighted w_uv x confidence, a weak rest-pose prior on pairs two
- *     bones apart that no sensor measures). A real body produced these
+ *  1. The wearer's pose y from the tracked distances (wearer bones,
+ *     measured pairs weighted w_uv x confidence x a robust factor against
+ *     ranges longer than the pose (robust_update), a weak rest-pose prior
+ *     on pairs two bones apart that no sensor measures). A real body produced these
  *     distances, so this problem is consistent: its minimum is the pose up
  *     to the noise, a rigid motion and a mirror image. Warm started; after
  *     a stress jump, and every RT_DIST_RESEED frames, also solved from a
@@ -34,10 +35,11 @@
  * problem whose proportions changed has minima a real body's does not, and
  * nothing predicts the motion.
  *
- * Measurements are held: each pair keeps its last value for hold_ms and
- * then drops out, so a frame missing some pairs (dropouts, a lost
- * datagram) does not change the problems' weights, which also spares the
- * preconditioners a rebuild.
+ * Measurements are held: each pair keeps its track (predicted through
+ * the gap) for hold_ms and then drops out, so a frame missing some pairs
+ * (dropouts, a lost datagram) does not change the problems' weights,
+ * which also spares the preconditioners a rebuild. With a frame time
+ * (rt_retargeter_set_frame_time) the hold counts solved frames.
  */
 #include "rt_dist.h"
 

@@ -494,7 +494,8 @@ int rt_suit_evaluate_model(const rt_rig *rig, const rt_retarget_opts *o, const r
 	/* every frame's joints of both, for the jitter and the lag */
 	double(*hp)[3] = calloc((size_t)nframes * (size_t)nj, sizeof *hp);
 	double(*hd)[3] = calloc((size_t)nframes * (size_t)nj, sizeof *hd);
-	double *tp = calloc((size_t)nframes, sizeof(double)), *td = calloc((size_t)nframes, sizeof(double));
+	double *tp = calloc((size_t)nframes, sizeof(double));
+	double *td = calloc((size_t)nframes, sizeof(double));
 	if (!rc && (!fp || !fd || !al || !un || !m || !pos || !jp || !jd || !te || !pp || !pd ||
 		    !pa || !hp || !hd || !tp || !td))
 		rc = rt_err_set(err, RT_ERR_NOMEM, "out of memory for the evaluation");

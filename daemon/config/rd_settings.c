@@ -54,8 +54,10 @@ const rd_setting rd_settings[RD_S_COUNT_] = {
          "distance streams: a measured pair missing from a frame keeps its last value "
          "this long (ms)",
          "distance streams (sensor suits): a measured pair missing from a frame keeps\n"
-         "its last value this long (ms), then drops out until measured again (the\n"
-         "protocol's \"Distance streams\"). A reload applies it to every stream."},
+         "its (tracked) value this long (ms), then drops out until measured again (the\n"
+         "protocol's \"Distance streams\"); counted in frames of the stream's announced\n"
+         "frame time (a device's rate_hz) when it has one. A reload applies it to every\n"
+         "stream."},
     [RD_S_MAX_SUBSCRIBERS] = {"max_subscribers", "max-subscribers", 0, "N", RD_T_INT, 0, 4096, "64",
                               F(max_subscribers), "Limits:", "subscriptions kept at most", NULL},
     [RD_S_MAX_STREAMS] = {"max_streams", NULL, 0, "N", RD_T_INT, 1, 1024, "64", F(max_streams), "",

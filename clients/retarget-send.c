@@ -218,7 +218,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		case O_NOISE_MODEL: {
 			rt_err e;
 			if (rt_noise_kind_parse(optarg, &o->noise_model, &e))
-				return bad("--noise-model: '%s' is not gauss or uwb", optarg);
+				return tool_bad("--noise-model: '%s' is not gauss or uwb", optarg);
 			suit_opts = 1;
 			break;
 		}

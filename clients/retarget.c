@@ -231,7 +231,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		case O_NOISE_MODEL: {
 			rt_err e;
 			if (rt_noise_kind_parse(optarg, &o->noise_model, &e))
-				return bad("--noise-model: '%s' is not gauss or uwb", optarg);
+				return tool_bad("--noise-model: '%s' is not gauss or uwb", optarg);
 			break;
 		}
 		case O_REPORT: o->report = 1; break;
@@ -258,7 +258,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		return tool_bad("unexpected argument '%s'", argv[optind + 1]);
 	o->src = argv[optind];
 	if (o->target_map && !(o->target && rt_is_avatar_path(o->target)))
-		return bad("%s--target-map needs --target MODEL.glb|.gltf", "");
+		return tool_bad("%s--target-map needs --target MODEL.glb|.gltf", "");
 	if (o->print_map && !(o->target && rt_is_avatar_path(o->target)))
 		return tool_bad("%s--print-map needs --target AVATAR.vrm|.glb|.gltf", "");
 	if (!o->out && !o->print_map)

@@ -1386,6 +1386,10 @@ static void test_no_heap(void **state)
 #ifndef COUNT_ALLOCS
 	skip();
 #else
+	/* under valgrind (tests/valgrind-unit) its allocator replaces the
+	 * ones that count here */
+	if (getenv("RT_UNDER_VALGRIND"))
+		skip();
 	static skel s;
 	static whole w;
 	static rtw_asm a;

@@ -121,6 +121,13 @@ awk -v l=$(( $(grep -n '^Frame Time' "$tmp/take.bvh" | cut -d: -f1) + 11 )) 'NR=
 "$sub" --recover "$tmp/bad.bvh.partial" 2>"$tmp/err" || fail "damaged: $(cat "$tmp/err")"
 [ "$(awk '/^Frames:/{print $2}' "$tmp/bad.bvh")" = 10 ] && ok "a damaged line ends the take" ||
   fail "damaged: $(cat "$tmp/err")"
+# an existing OUT is not replaced by a recovery
+cp "$tmp/torn.bvh" "$tmp/again.bvh"
+cp "$tmp/torn.bvh" "$tmp/again.bvh.partial"
+"$sub" --recover "$tmp/again.bvh.partial" 2>"$tmp/err"
+rc=$?
+[ $rc -eq 2 ] && grep -q "again.bvh: exists" "$tmp/err" && [ -e "$tmp/again.bvh.partial" ] &&
+  ok "an existing OUT is not replaced" || fail "existing OUT: exit $rc: $(cat "$tmp/err")"
 # not a recording: exit 2, named
 printf 'hello\n' >"$tmp/junk.partial"
 "$sub" --recover "$tmp/junk.partial" 2>"$tmp/err"

@@ -27,6 +27,7 @@
 #include "rt_retarget.h"
 #include "rt_sensor_model.h"
 #include "rt_suit.h"
+#include "rt_suit_eval.h"
 #include "tool.h"
 
 

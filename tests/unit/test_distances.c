@@ -22,6 +22,7 @@
 #include "rt_math.h"
 #include "rt_sensor_model.h"
 #include "rt_suit.h"
+#include "rt_suit_eval.h"
 #include "rt_track.h"
 
 #define CMU_M 0.056444 /* metres per CMU unit */

@@ -101,8 +101,9 @@ set(CPACK_DEBIAN_PACKAGE_SECTION net)
 set(CPACK_DEBIAN_PACKAGE_PRIORITY optional)
 # libjansson4: glTF / VRM avatars (daemon/core/rt_gltf.c)
 # libhidapi-hidraw0, libusb-1.0-0, libudev1: the sensor devices (rd_device.c)
+# liblo7: the VMC protocol's OSC (outputs/rd_out_vmc.c)
 set(CPACK_DEBIAN_PACKAGE_DEPENDS
-  "libc6 (>= 2.34), libprotobuf-c1 (>= 1.0.1), libjansson4 (>= 2.13), libsystemd0 (>= 246), libhidapi-hidraw0 (>= 0.10), libusb-1.0-0 (>= 2:1.0.21), libudev1 (>= 183)")
+  "libc6 (>= 2.34), libprotobuf-c1 (>= 1.0.1), libjansson4 (>= 2.13), libsystemd0 (>= 246), libhidapi-hidraw0 (>= 0.10), libusb-1.0-0 (>= 2:1.0.21), libudev1 (>= 183), liblo7 (>= 0.31)")
 # the units' ExecReload= is retargetctl (in the package): no procps needed
 set(CPACK_DEBIAN_PACKAGE_RECOMMENDS "systemd, udev")
 set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA

@@ -8,6 +8,8 @@ pkg_check_modules(LIBSYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 pkg_check_modules(HIDAPI REQUIRED IMPORTED_TARGET hidapi-hidraw)
 pkg_check_modules(LIBUSB REQUIRED IMPORTED_TARGET libusb-1.0)
 pkg_check_modules(LIBUDEV REQUIRED IMPORTED_TARGET libudev)
+# OSC for the VMC protocol (outputs/rd_out_vmc.c)
+pkg_check_modules(LIBLO REQUIRED IMPORTED_TARGET liblo)
 find_package(Threads REQUIRED)
 
 # Every input adapter (inputs/rd_in_*.c, inputs/devices/rd_in_*.c) and
@@ -31,7 +33,7 @@ add_library(retargetd-modules STATIC
 target_include_directories(retargetd-modules PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}
   base config udp inputs inputs/devices streams outputs control)
 target_link_libraries(retargetd-modules PUBLIC retarget rtwire PkgConfig::LIBSYSTEMD m
-  rthid PkgConfig::HIDAPI PkgConfig::LIBUSB PkgConfig::LIBUDEV Threads::Threads)
+  rthid PkgConfig::HIDAPI PkgConfig::LIBUSB PkgConfig::LIBUDEV PkgConfig::LIBLO Threads::Threads)
 target_compile_definitions(retargetd-modules PUBLIC RD_VERSION="${PROJECT_VERSION}")
 
 add_executable(retargetd retargetd.c)

@@ -188,13 +188,51 @@ static int handler(void *user, const char *section, const char *k, const char *v
 		copy(r->profile, RD_NAME_LEN, v);
 		return 1;
 	}
+	if (!strncmp(section, "vmc-out ", 8)) {
+		const char *name = section + 8;
+		while (*name == ' ')
+			name++;
+		if (!valid_name(name))
+			return fail(p, "[%s]: name empty or longer than 63 bytes%s", section, "");
+		rd_config *c = p->c;
+		rd_vmc_out_def *o = NULL;
+		for (int i = 0; i < c->nvmc_out && !o; i++)
+			if (!strcmp(c->vmc_outs[i].name, name))
+				o = &c->vmc_outs[i];
+		if (!o) {
+			if (c->nvmc_out >= RD_MAX_VMC_OUT)
+				return fail(p, "[%s]: more than 8 [vmc-out] sections%s", section, "");
+			o = &c->vmc_outs[c->nvmc_out++];
+			memset(o, 0, sizeof *o);
+			copy(o->name, RD_NAME_LEN, name);
+			copy(o->to, sizeof o->to, RD_DEFAULT_VMC);
+		}
+		if (!strcmp(k, "to")) {
+			char h[256], pt[16];
+			rt_err e;
+			if (strlen(v) >= sizeof o->to || rd_split_hostport(v, h, sizeof h, pt, sizeof pt, &e))
+				return fail(p, "[%s] to: '%s' is not HOST:PORT", section, v);
+			copy(o->to, sizeof o->to, v);
+		} else if (!strcmp(k, "profile")) {
+			if (!valid_name(v))
+				return fail(p, "[%s] profile: '%s' is not a profile name", section, v);
+			copy(o->profile, RD_NAME_LEN, v);
+		} else if (!strcmp(k, "stream")) {
+			if (!valid_name(v))
+				return fail(p, "[%s] stream: '%s' is not a stream name", section, v);
+			copy(o->stream, RD_NAME_LEN, v);
+		} else {
+			return fail(p, "[%s]: unknown key '%s' (to, profile, stream)", section, k);
+		}
+		return 1;
+	}
 	if (!strcmp(section, "devices") || !strncmp(section, "device ", 7)) {
 		char m[RT_ERR_LEN];
 		if (rd_devcfg_key(&p->c->devices, section, k, v, m, sizeof m))
 			return fail(p, "%s%s", m, "");
 		return 1;
 	}
-	return fail(p, "unknown section [%s] (daemon, profile NAME, stream NAME, devices, device NAME)%s",
+	return fail(p, "unknown section [%s] (daemon, profile NAME, stream NAME, vmc-out NAME, devices, device NAME)%s",
 		    section, "");
 }
 
@@ -238,6 +276,13 @@ static int check(const rd_config *c, rt_err *err)
 			return rt_err_set(err, RT_ERR_PARSE,
 					  "[stream %s]: profile '%s' is not defined",
 					  c->rules[i].stream, c->rules[i].profile);
+	rt_err e;
+	if (c->vmc_out[0] && rd_split_hostport(c->vmc_out, h, sizeof h, pt, sizeof pt, &e))
+		return rt_err_set(err, RT_ERR_PARSE, "vmc_out (--vmc-out): %s", e.msg);
+	for (int i = 0; i < c->nvmc_out; i++)
+		if (c->vmc_outs[i].profile[0] && !rd_config_find_profile(c, c->vmc_outs[i].profile))
+			return rt_err_set(err, RT_ERR_PARSE, "[vmc-out %s]: profile '%s' is not defined",
+					  c->vmc_outs[i].name, c->vmc_outs[i].profile);
 	for (int i = 0; i < c->nprofiles; i++)
 		if (c->profiles[i].map[0] && !c->profiles[i].target[0])
 			return rt_err_set(err, RT_ERR_PARSE,

@@ -17,6 +17,8 @@
 #define RD_DEFAULT_LISTEN  "127.0.0.1:7650"
 #define RD_DEFAULT_CONTROL "/run/retargetd/control"
 #define RD_DEFAULT_PROFILE "default"
+#define RD_DEFAULT_VMC     "127.0.0.1:39539" /* the VMC protocol's port */
+#define RD_MAX_VMC_OUT     8                 /* [vmc-out NAME] sections */
 
 typedef struct rd_profile_def {
 	char name[RD_NAME_LEN];
@@ -30,6 +32,14 @@ typedef struct rd_stream_rule {
 	char stream[RD_NAME_LEN];
 	char profile[RD_NAME_LEN];
 } rd_stream_rule;
+
+/* [vmc-out NAME]: a Marionette the poses go to over the VMC protocol. */
+typedef struct rd_vmc_out_def {
+	char name[RD_NAME_LEN];
+	char to[256];               /* HOST:PORT; RD_DEFAULT_VMC */
+	char profile[RD_NAME_LEN];  /* only streams of that profile; "": all */
+	char stream[RD_NAME_LEN];   /* only that stream; "": all */
+} rd_vmc_out_def;
 
 typedef struct rd_config {
 	char listen[256]; /* HOST:PORT, [V6]:PORT */
@@ -53,6 +63,9 @@ typedef struct rd_config {
 	int nrules;
 	rd_stream_rule rules[RD_MAX_RULES];
 	rd_devices_cfg devices; /* [devices], [device NAME] */
+	char vmc_out[256];      /* --vmc-out HOST:PORT: every stream; "": none */
+	int nvmc_out;
+	rd_vmc_out_def vmc_outs[RD_MAX_VMC_OUT];
 } rd_config;
 
 /* Overrides from the command line: the profile options, and the value

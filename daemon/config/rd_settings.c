@@ -113,6 +113,15 @@ const rd_setting rd_settings[RD_S_COUNT_] = {
                        "RLIMIT_MEMLOCK",
                        "lock all memory (mlockall); needs CAP_IPC_LOCK or a large enough\n"
                        "RLIMIT_MEMLOCK (at the next start only)."},
+    [RD_S_VMC_OUT] =
+        {"vmc_out", "vmc-out", 0, "HOST:PORT", RD_T_STRING, 0, 0, "", F(vmc_out), "Outputs:",
+         "also send every stream's pose to a VMC Marionette (VSeeFace, Warudo, ...; its "
+         "port is usually 39539); empty: none ([vmc-out NAME] sections add more)",
+         "also send every stream's pose over the VMC protocol (OSC) to a Marionette at\n"
+         "HOST:PORT (VSeeFace, VirtualMotionCapture, Warudo, VNyan; their port is usually\n"
+         "39539): the root and the target's humanoid bones by their Unity names, one\n"
+         "bundle per frame. Empty: none. [vmc\\-out NAME] sections (see\n"
+         ".BR retargetd.conf (5))\nadd Marionettes for some streams or profiles."},
     [RD_S_HELP] = {NULL, "help", 'h', NULL, RD_T_CLI, 0, 0, NULL, 0, 0, "",
                    "print the options and exit", NULL},
     [RD_S_VERSION] = {NULL, "version", 'V', NULL, RD_T_CLI, 0, 0, NULL, 0, 0, "",

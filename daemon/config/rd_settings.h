@@ -43,6 +43,7 @@ typedef enum rd_setting_id {
 	RD_S_CPU_AFFINITY,
 	RD_S_SCHED_FIFO,
 	RD_S_MLOCKALL,
+	RD_S_VMC_OUT,
 	RD_S_HELP,
 	RD_S_VERSION,
 	RD_S_COUNT_

@@ -8,9 +8,11 @@
 #include "rd_host.h"
 
 extern const rd_output_ops rd_output_udp; /* rd_out_udp.c: the UDP protocol's subscribers */
+extern const rd_output_ops rd_output_vmc; /* rd_out_vmc.c: VMC (OSC) to Marionettes */
 
 const rd_output_ops *const rd_outputs[] = {
     &rd_output_udp,
+    &rd_output_vmc,
     NULL,
 };
 

@@ -54,6 +54,13 @@ if(TARGET retarget-send AND TARGET retarget-sub AND TARGET retarget-tool)
             $<TARGET_FILE:retarget-sub> $<TARGET_FILE:retarget-tool> $<TARGET_FILE:rdt-tool>
             ${CMAKE_SOURCE_DIR}/tests/data)
   set_tests_properties(retargetd_avatar_cli PROPERTIES TIMEOUT 180)
+  # VMC out to liblo's oscdump and to a Perl OSC decoder (Protocol::OSC)
+  add_test(NAME retargetd_vmc
+    COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_vmc.sh
+            $<TARGET_FILE:retargetd> $<TARGET_FILE:retargetctl> $<TARGET_FILE:retarget-send>
+            $<TARGET_FILE:retarget-sub> $<TARGET_FILE:retarget-tool> $<TARGET_FILE:rdt-tool>
+            ${CMAKE_SOURCE_DIR}/tests/data)
+  set_tests_properties(retargetd_vmc PROPERTIES TIMEOUT 180)
 endif()
 
 # No allocation per frame: the daemon under a malloc-counting LD_PRELOAD

@@ -2,8 +2,12 @@
  * under an LD_PRELOAD shim counting malloc/calloc/realloc, once streaming
  * 241 frames to a subscriber and once 723 (the take three times), each
  * with one announcement and one subscription, of positions and of a
- * simulated suit's distances (with anchors, noise and dropouts); the two
+ * simulated suit's distances (with anchors, noise and dropouts), with VMC
+ * out on (--vmc-out to a socket of ours: the bundles are counted); the two
  * counts must be equal. */
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
 #include <signal.h>
 #include <stdlib.h>
 #include <string.h>
@@ -14,8 +18,18 @@
 
 static long run(const char *exe, const char *bvh, int frames)
 {
+	/* a Marionette: a socket that takes the VMC bundles */
+	int mfd = socket(AF_INET, SOCK_DGRAM | SOCK_NONBLOCK, 0);
+	struct sockaddr_in ma = {.sin_family = AF_INET, .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
+	socklen_t ml = sizeof ma;
+	if (mfd < 0 || bind(mfd, (struct sockaddr *)&ma, sizeof ma) ||
+	    getsockname(mfd, (struct sockaddr *)&ma, &ml))
+		return -1;
+	char vmc[64];
+	snprintf(vmc, sizeof vmc, "127.0.0.1:%d", ntohs(ma.sin_port));
+	const char *args[] = {"--vmc-out", vmc, NULL};
 	rdt_daemon d;
-	if (rdt_daemon_start(&d, exe, NULL))
+	if (rdt_daemon_start(&d, exe, args))
 		return -1;
 	rdt_sub u;
 	rdt_sub_open(&u, d.port, NULL, 0, 0);
@@ -49,6 +63,13 @@ static long run(const char *exe, const char *bvh, int frames)
 	 * machine may overrun some) */
 	RDT_CHECK(st && st->poses >= frames / 2, "poses %ld", st ? st->poses : 0);
 	RDT_CHECK(sst && sst->poses >= frames / 2, "suit poses %ld", sst ? sst->poses : 0);
+	long bundles = 0;
+	char b[65536];
+	while (recv(mfd, b, sizeof b, 0) > 0)
+		bundles++;
+	close(mfd);
+	rdt_note("%ld VMC bundles received", bundles);
+	RDT_CHECK(bundles > 0, "VMC out sent nothing");
 	rdt_sender_close(&s);
 	rdt_sender_close(&sd);
 	rdt_sub_close(&u, 1);

@@ -25,7 +25,7 @@ deb=$(ls "$tmp"/out/retargetd_*.deb 2>/dev/null | head -1)
 dpkg-deb -I "$deb" >"$tmp/info"
 grep -q '^ Package: retargetd$' "$tmp/info" && ok "Package: retargetd" || bad "Package field"
 dep=$(sed -n 's/^ Depends: //p' "$tmp/info")
-for p in libc6 libprotobuf-c1 libjansson4 libsystemd0 libhidapi-hidraw0 libusb-1.0-0 libudev1; do
+for p in libc6 libprotobuf-c1 libjansson4 libsystemd0 libhidapi-hidraw0 libusb-1.0-0 libudev1 liblo7; do
   echo "$dep" | grep -q "$p" || bad "Depends lacks $p ($dep)"
 done
 echo "$dep" | grep -q libsystemd0 && ok "Depends: $dep"

@@ -40,8 +40,9 @@ add_library(rtclient STATIC rtc.c)
 target_include_directories(rtclient PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(rtclient PUBLIC rtwire)
 
-add_executable(retarget-send retarget-send.c)
-target_link_libraries(retarget-send PRIVATE rttool rtclient retarget)
+pkg_check_modules(LIBLO REQUIRED IMPORTED_TARGET liblo)
+add_executable(retarget-send retarget-send.c vmc_send.c)
+target_link_libraries(retarget-send PRIVATE rttool rtclient retarget PkgConfig::LIBLO)
 target_compile_definitions(retarget-send PRIVATE RT_VERSION="${PROJECT_VERSION}")
 
 add_executable(retarget-sub retarget-sub.c)

@@ -37,6 +37,7 @@
 #include "rt_suit.h"
 #include "rtc.h"
 #include "tool.h"
+#include "vmc_send.h"
 
 #define STATUS_EVERY_NS 250000000LL
 #define RESYNC_NS 500000000LL /* further behind than this: restart the clock */
@@ -63,6 +64,11 @@ static const char usage_text[] =
 	"      --no-ends           do not send End Sites\n"
 	"      --announce-every S  re-announce every S seconds (default 2, 0: only\n"
 	"                          when the daemon asks)\n"
+	"      --vmc HOST:PORT     be a VMC Performer instead: send the take to a VMC\n"
+	"                          Marionette (VSeeFace, Warudo, retargetd --vmc-in;\n"
+	"                          their port is usually 39539) as OSC bundles of its\n"
+	"                          humanoid bones (the skeleton's rest taken as the\n"
+	"                          T-pose; proto/VMC.md)\n"
 	"Distances (a simulated sensor suit instead of positions):\n"
 	"      --distances SPEC    send the distances a suit would measure: SPEC is\n"
 	"                          default (17 nodes: pelvis, chest, head, shoulders,\n"
@@ -95,6 +101,7 @@ typedef struct opts {
 	rtc_up up;
 	double announce_every;
 	const char *distances, *anchors; /* suit layout and anchors, or NULL */
+	const char *vmc;                 /* --vmc HOST:PORT, or NULL */
 	double noise_mm, dropout;
 	uint64_t seed;
 } opts;
@@ -102,7 +109,7 @@ typedef struct opts {
 
 static int parse_args(int argc, char **argv, opts *o)
 {
-	enum { O_UP = 256, O_NOENDS, O_ANNOUNCE, O_DIST, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED };
+	enum { O_UP = 256, O_NOENDS, O_ANNOUNCE, O_DIST, O_NOISE, O_DROPOUT, O_ANCHORS, O_SEED, O_VMC };
 	static const struct option lo[] = {
 		{"to", required_argument, 0, 't'},
 		{"stream", required_argument, 0, 's'},
@@ -118,6 +125,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"dropout", required_argument, 0, O_DROPOUT},
 		{"anchors", required_argument, 0, O_ANCHORS},
 		{"seed", required_argument, 0, O_SEED},
+		{"vmc", required_argument, 0, O_VMC},
 		{"quiet", no_argument, 0, 'q'},
 		{"help", no_argument, 0, 'h'},
 		{"version", no_argument, 0, 'V'},
@@ -207,12 +215,23 @@ static int parse_args(int argc, char **argv, opts *o)
 			suit_opts = 1;
 			break;
 		}
+		case O_VMC: {
+			char h[256];
+			int pt;
+			if (rtc_parse_hostport(optarg, h, sizeof h, &pt, &err))
+				return tool_bad("--vmc: %s", err.msg);
+			o->vmc = optarg;
+			break;
+		}
 		case 'q': o->quiet = 1; break;
 		case 'h': tool_help(usage_text);
 		case 'V': tool_version(RT_VERSION);
 		default: return tool_bad_option(c, argv);
 		}
 	}
+	if (o->vmc && (o->distances || o->up == RTC_UP_Z))
+		return tool_bad("--vmc: not with %s (VMC sends a Y-up humanoid's rotations)",
+				o->distances ? "--distances" : "--up z");
 	if (suit_opts && !o->distances)
 		return tool_bad("%s--noise-mm, --dropout, --anchors and --seed need --distances", "");
 	if (optind >= argc)
@@ -284,6 +303,71 @@ static rtc_units infer_units(const rt_skeleton *s, double *extent, int *plausibl
 static double rate_of(long frames, double secs)
 {
 	return secs > 0 ? (double)frames / secs : 0;
+}
+
+/* --vmc: the take as a VMC Performer, paced as the stream would be. */
+static int run_vmc(const opts *o, const rt_bvh *bvh)
+{
+	const rt_skeleton *sk = &bvh->skel;
+	char h[256], port[16], err[RT_ERR_LEN];
+	int pt;
+	rtc_err e;
+	if (rtc_parse_hostport(o->vmc, h, sizeof h, &pt, &e))
+		return tool_bad("--vmc: %s", e.msg);
+	snprintf(port, sizeof port, "%d", pt);
+	static vmc_perf vp;
+	if (vmc_perf_open(&vp, sk, rtc_units_metres(o->units), h, port, o->file, err, sizeof err)) {
+		fprintf(stderr, "retarget-send: %s\n", err);
+		return EXIT_BADINPUT;
+	}
+	double period = o->rate > 0 ? 1.0 / o->rate : o->rate == 0 ? bvh->frame_time : 0;
+	long total = o->count > 0 ? o->count : o->loop ? LONG_MAX : bvh->nframes;
+	if (!o->loop && total > bvh->nframes)
+		total = bvh->nframes;
+	if (!o->quiet)
+		fprintf(stderr,
+			"retarget-send: %s: %d humanoid bones of %d joints, units %s, facing %s; VMC "
+			"Performer -> %s:%s\n",
+			o->file, vp.nbones, sk->njoints, rtc_units_name(o->units),
+			vp.mirror_x ? "+Z" : "-Z", h[0] ? h : "127.0.0.1", port);
+	tool_catch_stop();
+	int64_t period_ns = (int64_t)llround(period * 1e9);
+	int64_t t0 = rtc_now_ns(), start = t0;
+	long sent = 0, f = 0;
+	int status = 0;
+	while (sent < total && !tool_stop) {
+		if (period_ns > 0) {
+			int64_t due = t0 + (int64_t)sent * period_ns;
+			int64_t now = rtc_now_ns();
+			if (now - due > RESYNC_NS) {
+				t0 = now - (int64_t)sent * period_ns;
+				due = now;
+			}
+			struct timespec ts = {(time_t)(due / 1000000000LL), (long)(due % 1000000000LL)};
+			while (!tool_stop &&
+			       clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR)
+				;
+			if (tool_stop)
+				break;
+		}
+		const double *frame = bvh->motion + (size_t)f * (size_t)sk->nchannels;
+		if (vmc_perf_send(&vp, frame, (double)(rtc_now_ns() - start) * 1e-9, err,
+				  sizeof err)) {
+			fprintf(stderr, "retarget-send: %s: frame %ld: %s\n", o->file, f, err);
+			status = 1;
+			break;
+		}
+		sent++;
+		if (++f >= bvh->nframes)
+			f = 0;
+	}
+	if (!o->quiet) {
+		double secs = (rtc_now_ns() - start) / 1e9;
+		fprintf(stderr, "retarget-send: %s%ld VMC bundles in %.2f s (%.1f/s)\n",
+			tool_stop ? "stopped: " : "", sent, secs, rate_of(sent, secs));
+	}
+	vmc_perf_close(&vp);
+	return status;
 }
 
 int main(int argc, char **argv)
@@ -387,6 +471,11 @@ int main(int argc, char **argv)
 	int plausible = 1;
 	if (o.units_auto)
 		o.units = infer_units(sk, &extent, &plausible);
+	if (o.vmc) {
+		rc = run_vmc(&o, &bvh);
+		rt_bvh_free(&bvh);
+		return rc;
+	}
 
 	/* --distances: the suit on the file's skeleton (its joints are the
 	 * first announced joints, so a node's joint index is its node id) */

@@ -77,29 +77,52 @@ grep -E '^\s*(ROOT|JOINT) ' "$tmp/godette.bvh" | awk '{ print $2 }' |
       -e 's/^leftThumbMetacarpal$/LeftThumbProximal/' -e 's/^rightThumbMetacarpal$/RightThumbProximal/' \
       -e 's/^\(.\)/\U\1/' | sort >"$tmp/bones.want"
 nb=$(grep -c . "$tmp/bones.want")
-# oscdump prints "TIMETAG ADDRESS TYPES ARGS" for a bundle's messages (the
-# receive time for an immediate bundle: one per bundle)
-bad_lines=$(grep -cvE '^[0-9a-f]{8}\.[0-9a-f]{8} (/VMC/Ext/(Root|Bone)/Pos sfffffff "[A-Za-z]+"( -?[0-9.]+(e[-+][0-9]+)?| -?nan| -?inf){7}|/VMC/Ext/OK i 1|/VMC/Ext/T f [0-9.]+)$' "$tmp/dump.txt")
-check "[ $bad_lines -eq 0 ]" "oscdump: every message in a bundle, address and type tags as VMC's (Root/Bone sfffffff, OK i, T f)"
-grep -vE '^[0-9a-f]{8}\.[0-9a-f]{8} ' "$tmp/dump.txt" | head -3
-awk -v want="$tmp/bones.want" -v nb="$nb" '
-  BEGIN { while ((getline l < want) > 0) w[l] = 1 }
-  function done() {
-    if (tt == "") return
-    n++
-    if (root != 1 || ok != 1 || t != 1 || nbone != nb || bad) fail++
-  }
-  $1 != tt { done(); tt = $1; root = ok = t = nbone = bad = 0; delete seen }
-  $2 == "/VMC/Ext/Root/Pos" { root++; if (nbone) bad = 1 }
-  $2 == "/VMC/Ext/Bone/Pos" { b = $4; gsub(/"/, "", b); if (!(b in w) || (b in seen)) bad = 1; seen[b] = 1; nbone++ }
-  $2 == "/VMC/Ext/OK" { ok++ }
-  $2 == "/VMC/Ext/T" { t++ }
-  END { done(); printf "%d %d\n", n, fail + 0 }' "$tmp/dump.txt" >"$tmp/groups"
-read -r ngroups nfail <"$tmp/groups"
-echo "# oscdump: $ngroups bundles, $nfail not as wanted, $nb bones each"
-check "[ $ngroups -eq $n_dump ] && [ $nfail -eq 0 ]" \
-  "oscdump: one bundle per frame, each Root/Pos first, the $nb humanoid bones once each, OK and T"
+# dump_check DUMP N WHAT: oscdump's lines are VMC's messages, in N bundles
+# of Root/Pos first, the nb humanoid bones once each, OK and T. oscdump
+# prints "TIMETAG ADDRESS TYPES ARGS" for a bundle's messages (the receive
+# time for an immediate bundle: one per bundle)
+dump_check() {
+  local dump=$1 n=$2 what=$3 bad_lines ngroups nfail
+  bad_lines=$(grep -cvE '^[0-9a-f]{8}\.[0-9a-f]{8} (/VMC/Ext/(Root|Bone)/Pos sfffffff "[A-Za-z]+"( -?[0-9.]+(e[-+][0-9]+)?| -?nan| -?inf){7}|/VMC/Ext/OK i 1|/VMC/Ext/T f [0-9.]+)$' "$dump")
+  check "[ $bad_lines -eq 0 ]" "$what: every message in a bundle, address and type tags as VMC's (Root/Bone sfffffff, OK i, T f)"
+  grep -vE '^[0-9a-f]{8}\.[0-9a-f]{8} ' "$dump" | head -3
+  awk -v want="$tmp/bones.want" -v nb="$nb" '
+    BEGIN { while ((getline l < want) > 0) w[l] = 1 }
+    function done() {
+      if (tt == "") return
+      n++
+      if (root != 1 || ok != 1 || t != 1 || nbone != nb || bad) fail++
+    }
+    $1 != tt { done(); tt = $1; root = ok = t = nbone = bad = 0; delete seen }
+    $2 == "/VMC/Ext/Root/Pos" { root++; if (nbone) bad = 1 }
+    $2 == "/VMC/Ext/Bone/Pos" { b = $4; gsub(/"/, "", b); if (!(b in w) || (b in seen)) bad = 1; seen[b] = 1; nbone++ }
+    $2 == "/VMC/Ext/OK" { ok++ }
+    $2 == "/VMC/Ext/T" { t++ }
+    END { done(); printf "%d %d\n", n, fail + 0 }' "$dump" >"$tmp/groups"
+  read -r ngroups nfail <"$tmp/groups"
+  echo "# $what: $ngroups bundles, $nfail not as wanted, $nb bones each"
+  check "[ $ngroups -eq $n ] && [ $nfail -eq 0 ]" \
+    "$what: one bundle per frame ($n), each Root/Pos first, the $nb humanoid bones once each, OK and T"
+}
+dump_check "$tmp/dump.txt" "$n_dump" "retargetd --vmc-out to oscdump"
 stop_daemon
+
+# retarget-send --vmc: the take as a Performer, to oscdump
+sport=$("$tool" port)
+oscdump -L "$sport" >"$tmp/send.txt" 2>&1 &
+opid=$!
+sleep 0.3
+"$send" "$tmp/godette.bvh" --vmc "127.0.0.1:$sport" --rate 60 -n 60 -q; rc=$?
+sleep 0.3
+kill "$opid"; wait "$opid" 2>/dev/null; opid=
+check "[ $rc -eq 0 ]" "retarget-send --vmc exits 0"
+dump_check "$tmp/send.txt" 60 "retarget-send --vmc to oscdump"
+"$send" "$tmp/godette.bvh" --vmc "127.0.0.1:$sport" --distances default -q 2>"$tmp/err"; rc=$?
+check "[ $rc -eq 2 ] && grep -q 'vmc.*distances' $tmp/err" "retarget-send --vmc --distances: exit 2, said why"
+printf 'HIERARCHY\nROOT a\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 1\nFrame Time: 0.01\n0 0 0\n' >"$tmp/blob.bvh"
+"$send" "$tmp/blob.bvh" --vmc "127.0.0.1:$sport" -q 2>"$tmp/err"; rc=$?
+check "[ $rc -eq 2 ] && grep -q 'blob.bvh' $tmp/err" "retarget-send --vmc of a skeleton with no humanoid: exit 2, the file named"
+cat "$tmp/err"
 
 if [ $fails -gt 0 ]; then
   echo "--- retargetd log"; cat "$tmp/retargetd.log"

@@ -45,8 +45,8 @@ add_executable(retarget-send retarget-send.c vmc_send.c)
 target_link_libraries(retarget-send PRIVATE rttool rtclient retarget PkgConfig::LIBLO)
 target_compile_definitions(retarget-send PRIVATE RT_VERSION="${PROJECT_VERSION}")
 
-add_executable(retarget-sub retarget-sub.c)
-target_link_libraries(retarget-sub PRIVATE rttool rtclient retarget)
+add_executable(retarget-sub retarget-sub.c vmc_recv.c vmc_send.c)
+target_link_libraries(retarget-sub PRIVATE rttool rtclient retarget PkgConfig::LIBLO)
 target_compile_definitions(retarget-sub PRIVATE RT_VERSION="${PROJECT_VERSION}")
 
 install(TARGETS retarget-send retarget-sub RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

@@ -30,6 +30,7 @@
 #include "rt_math.h"
 #include "rtc.h"
 #include "tool.h"
+#include "vmc_recv.h"
 
 #define STATUS_EVERY_NS 250000000LL
 #define WINDOW 1024		/* latencies in the live p50 */
@@ -52,6 +53,11 @@ static const char usage_text[] =
 	"  -t, --timeout S        stop when no pose has come for S seconds\n"
 	"  -c, --content C        rotations, positions or both (default both; --record\n"
 	"                         needs rotations)\n"
+	"      --vmc ADDR:PORT    be a VMC Marionette instead: listen for Performers\n"
+	"                         (VSeeFace, retarget-send --vmc, retargetd --vmc-out;\n"
+	"                         usually port 39539); --jsonl: a line per bundle\n"
+	"                         (from, t, root, bones as sent), --record: the first\n"
+	"                         Performer's bones as BVH (metres, right-handed)\n"
 	"  -q, --quiet            no status line or summary\n"
 	"  -h, --help             this help\n"
 	"  -V, --version          print the version\n"
@@ -68,6 +74,7 @@ typedef struct opts {
 	const char *streams[32];
 	int nstreams;
 	const char *record, *jsonl;
+	const char *vmc; /* --vmc ADDR:PORT: a VMC Marionette instead */
 	long count;
 	double timeout;
 	unsigned content;
@@ -85,6 +92,7 @@ static int parse_args(int argc, char **argv, opts *o)
 		{"count", required_argument, 0, 'n'},
 		{"timeout", required_argument, 0, 't'},
 		{"content", required_argument, 0, 'c'},
+		{"vmc", required_argument, 0, 256},
 		{"quiet", no_argument, 0, 'q'},
 		{"help", no_argument, 0, 'h'},
 		{"version", no_argument, 0, 'V'},
@@ -144,6 +152,14 @@ static int parse_args(int argc, char **argv, opts *o)
 				return tool_bad("--content: '%s' is not rotations, positions or both",
 					   optarg);
 			break;
+		case 256: {
+			char h[256];
+			int pt;
+			if (rtc_parse_hostport(optarg, h, sizeof h, &pt, &err))
+				return tool_bad("--vmc: %s", err.msg);
+			o->vmc = optarg;
+			break;
+		}
 		case 'q': o->quiet = 1; break;
 		case 'h': tool_help(usage_text);
 		case 'V': tool_version(RT_VERSION);
@@ -357,6 +373,12 @@ int main(int argc, char **argv)
 	if (rc)
 		return rc;
 
+	if (o.vmc) {
+		if (o.nstreams || o.content)
+			return tool_bad("--vmc: not with %s (a Marionette takes every Performer)",
+			                o.nstreams ? "--stream" : "--content");
+		return vmc_sub_run(o.vmc, o.jsonl, o.record, o.count, o.timeout, o.quiet);
+	}
 	outfile ob = {0}, oj = {0};
 	if (o.record && outfile_open(&ob, "retarget-sub", o.record))
 		return 1;

@@ -124,6 +124,24 @@ printf 'HIERARCHY\nROOT a\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zpo
 check "[ $rc -eq 2 ] && grep -q 'blob.bvh' $tmp/err" "retarget-send --vmc of a skeleton with no humanoid: exit 2, the file named"
 cat "$tmp/err"
 
+# retarget-send --vmc -> retarget-sub --vmc (liblo both ways): the recorded
+# BVH is the take. A VRM 1.0 avatar faces +Z as the recording does, so the
+# joints must agree (float32 on the wire: 1e-5 of the height)
+"$offline" "$take" --target "$data/VRMC_materials_mtoon_UV_Animation_Test.vrm" -o "$tmp/v1.bvh" -q --budget-ms 0
+rport=$("$tool" port)
+"$sub" --vmc "127.0.0.1:$rport" --record "$tmp/rec.bvh" --jsonl "$tmp/rec.jsonl" --timeout 2 -q &
+spid=$!
+sleep 0.3
+"$send" "$tmp/v1.bvh" --vmc "127.0.0.1:$rport" --rate 120 -q
+wait "$spid"; rc=$?
+check "[ $rc -eq 0 ] && [ \"$(lines "$tmp/rec.jsonl")\" = 241 ]" "retarget-sub --vmc: a JSON line per bundle (241)"
+# Unity's bone names back to VRM's
+sed -E -e '/^\s*(ROOT|JOINT) /{s/ LeftThumbIntermediate$/ leftThumbProximal/;s/ RightThumbIntermediate$/ rightThumbProximal/;s/ LeftThumbProximal$/ leftThumbMetacarpal/;s/ RightThumbProximal$/ rightThumbMetacarpal/;s/(ROOT|JOINT) (.)/\1 \l\2/}' \
+  "$tmp/rec.bvh" >"$tmp/rec-vrm.bvh"
+"$tool" bvhcmp "$tmp/v1.bvh" "$tmp/rec-vrm.bvh" 1e-5 >"$tmp/cmp" 2>&1; rc=$?
+cat "$tmp/cmp"
+check "[ $rc -eq 0 ]" "retarget-sub --vmc --record: every frame's joints those of the take sent (1e-5 of the height)"
+
 if [ $fails -gt 0 ]; then
   echo "--- retargetd log"; cat "$tmp/retargetd.log"
   echo "$fails failures"; exit 1

@@ -32,6 +32,7 @@
 #include <stdint.h>
 
 #include "rd_config.h"
+#include "rd_hist.h"
 #include "rd_log.h"
 #include "rd_loop.h"
 #include "rd_profile.h"
@@ -65,6 +66,10 @@ typedef struct rd_input_inst {
 typedef struct rd_output_inst {
 	const struct rd_output_ops *ops;
 	void *self;
+	/* what its publish calls take (rd_outputs_publish), in 0.1 us units:
+	 * `retargetctl counters` output.NAME.publish_us_p50 / _p99 */
+	rd_hist publish_hist;
+	uint64_t publishes;
 } rd_output_inst;
 
 typedef struct rd_daemon {

@@ -174,6 +174,16 @@ static void counters(rd_daemon *d, FILE *b)
 		fprintf(b, "stream.%s.input %s\n", s->name, rd_input_name(s->input));
 #undef S
 	}
+	/* each publisher's share of a frame (0.1 us resolution) */
+	for (int i = 0; i < d->noutputs; i++) {
+		const rd_output_inst *o = &d->out[i];
+		fprintf(b, "output.%s.publishes %llu\n", o->ops->name,
+			(unsigned long long)o->publishes);
+		fprintf(b, "output.%s.publish_us_p50 %.1f\n", o->ops->name,
+			0.1 * rd_hist_quantile(&o->publish_hist, 0.5));
+		fprintf(b, "output.%s.publish_us_p99 %.1f\n", o->ops->name,
+			0.1 * rd_hist_quantile(&o->publish_hist, 0.99));
+	}
 	parts(d, b, 0, RD_REPORT_TAIL, 1);
 	parts(d, b, 1, RD_REPORT_TAIL, 1);
 }

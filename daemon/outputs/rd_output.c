@@ -6,6 +6,7 @@
 #include <stddef.h>
 
 #include "rd_host.h"
+#include "rt_solver.h" /* rt_now_ns */
 
 extern const rd_output_ops rd_output_udp; /* rd_out_udp.c: the UDP protocol's subscribers */
 extern const rd_output_ops rd_output_vmc; /* rd_out_vmc.c: VMC (OSC) to Marionettes */
@@ -26,8 +27,13 @@ int rd_outputs_publish(rd_daemon *d, struct rd_stream *s, uint64_t seq, int64_t 
                        int64_t rx_ns)
 {
 	int n = 0;
-	for (int i = 0; i < d->noutputs; i++)
-		n += d->out[i].ops->publish(d->out[i].self, s, seq, capture_ns, rx_ns);
+	for (int i = 0; i < d->noutputs; i++) {
+		rd_output_inst *o = &d->out[i];
+		int64_t t0 = rt_now_ns();
+		n += o->ops->publish(o->self, s, seq, capture_ns, rx_ns);
+		rd_hist_add(&o->publish_hist, (double)(rt_now_ns() - t0) * 0.01);
+		o->publishes++;
+	}
 	return n;
 }
 

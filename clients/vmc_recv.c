@@ -272,9 +272,11 @@ static int on_pos(const char *path, const char *types, lo_arg **argv, int argc, 
 	r->messages++;
 	if (argc != 8)
 		return 0;
+	/* liblo's arguments are only 4-byte aligned (lo_arg is a union with
+	 * 8-byte members): copied out, not read through the union */
 	float v[7];
 	for (int i = 0; i < 7; i++) {
-		v[i] = argv[1 + i]->f;
+		memcpy(&v[i], (const void *)argv[1 + i], sizeof v[i]);
 		if (!isfinite(v[i]))
 			return 0;
 	}
@@ -283,7 +285,7 @@ static int on_pos(const char *path, const char *types, lo_arg **argv, int argc, 
 		r->have_root = 1;
 		return 0;
 	}
-	int b = bone_of_unity(&argv[0]->s);
+	int b = bone_of_unity((const char *)(const void *)argv[0]);
 	if (b < 0) {
 		r->unknown++;
 		return 0;
@@ -302,7 +304,7 @@ static int on_t(const char *path, const char *types, lo_arg **argv, int argc, lo
 	(void)argc;
 	(void)m;
 	rx *r = u;
-	r->t = argv[0]->f;
+	memcpy(&r->t, (const void *)argv[0], sizeof r->t);
 	r->have_t = 1;
 	return 0;
 }

@@ -142,6 +142,21 @@ sed -E -e '/^\s*(ROOT|JOINT) /{s/ LeftThumbIntermediate$/ leftThumbProximal/;s/ 
 cat "$tmp/cmp"
 check "[ $rc -eq 0 ]" "retarget-sub --vmc --record: every frame's joints those of the take sent (1e-5 of the height)"
 
+# hostile OSC to retarget-sub --vmc (vmc_hostile.pl, Protocol::OSC): truncated,
+# wrong type tags, NaN, unknown bones, outside a bundle, nested, 800
+# duplicates, zeros: only the 8 frames that are frames are taken
+hport=$("$tool" port)
+"$sub" --vmc "127.0.0.1:$hport" --jsonl "$tmp/h.jsonl" --record "$tmp/h.bvh" --timeout 1.5 2>"$tmp/h.err" &
+spid=$!
+sleep 0.3
+perl "$here/vmc_hostile.pl" "$hport"
+wait "$spid"; rc=$?
+cat "$tmp/h.err"
+check "[ $rc -eq 0 ] && [ \"$(lines "$tmp/h.jsonl")\" = 8 ] && grep -q '^Frames: 8$' $tmp/h.bvh" \
+  "retarget-sub --vmc under hostile OSC: the 8 good frames recorded, the rest dropped"
+check "grep -q '8 VMC bundles of bones from 15 datagrams (3 not OSC, .*1 of unknown bones)' $tmp/h.err" \
+  "retarget-sub --vmc counts what it dropped"
+
 if [ $fails -gt 0 ]; then
   echo "--- retargetd log"; cat "$tmp/retargetd.log"
   echo "$fails failures"; exit 1

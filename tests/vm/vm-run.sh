@@ -23,7 +23,8 @@
 #
 # Exit status: 0 all checks passed, 1 a failure, 77 QEMU cannot run here.
 # RT_VM_TIMEOUT (seconds, default 210) is the hard limit on the VM; the
-# guest gives its checks 20 s less, so that a hang still ends with the logs.
+# guest ends its checks 20 s before that (counted from its boot), so that a
+# hang still ends with the logs.
 # (The VM typically runs 30-60 s; the limit is for a host whose cores are
 # taken by other work, where software emulation is 3-4 times slower.)
 set -euo pipefail

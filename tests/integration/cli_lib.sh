@@ -29,9 +29,11 @@ show() { # STREAM: its counters on one line, for the log
     sed "s/^stream\.$1\.//" | tr '\n' ' ')"
 }
 
-start_daemon() { # ARGS...
+# start_daemon ARGS...: the config file is empty unless the sourcing script
+# sets daemon_conf (the file's text, e.g. a [daemon] section)
+start_daemon() {
   port=$("$tool" port)
-  : > "$tmp/empty.conf"
+  printf '%s' "${daemon_conf:-}" > "$tmp/empty.conf"
   "$rd" --config "$tmp/empty.conf" --listen "127.0.0.1:$port" --control "$tmp/control" "$@" \
     2>> "$tmp/retargetd.log" &
   dpid=$!

@@ -68,7 +68,13 @@ for args in "--noise-mm 5" "--distances default --noise-mm -1" "--distances defa
 done
 
 # --------------------------------- suits and positions, one after the other
-# (one stream at a time: a sanitized build on a shared machine keeps up)
+# (one stream at a time: a sanitized build on a shared machine keeps up).
+# The counters of all three are read after the last: on a loaded machine
+# that can be more than the default stream_timeout_ms (10 s) after the
+# first stream's last frame, which would retire it with its counters, so
+# the daemons here keep a silent stream for a day (retirement is
+# test_faults_wire's).
+daemon_conf=$(printf '[daemon]\nstream_timeout_ms = 86400000\n')
 start_daemon --scale "$scale" --budget-ms 1000
 take_as() { # STREAM RETARGET-SEND-OPTIONS...
   local s=$1 p

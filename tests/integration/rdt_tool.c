@@ -15,7 +15,7 @@
  *   rdt-tool flood DAEMON_PORT SECONDS
  *       garbage datagrams from one socket: random bytes, oversized, wrong
  *       version, truncated packets, frames of unannounced streams
- *   rdt-tool posecmp REF.jsonl GOT.jsonl M_PER_UNIT aligned|room TOL_M [FROM]
+ *   rdt-tool posecmp REF.jsonl GOT.jsonl M_PER_UNIT aligned|room TOL_M [FROM [MIN]]
  *       two retarget-sub JSON-line recordings of the same take (the same
  *       target skeleton): for every sequence in both (from sequence FROM on,
  *       default 0) the mean distance between their joint positions, in
@@ -23,7 +23,9 @@
  *       motion of GOT's pose onto REF's (rotation without reflection, and
  *       translation; "aligned") or as they are ("room"); prints the mean,
  *       p95 and max over frames; exit 0 if the mean is at most TOL_M and at
- *       least 90% of REF's frames from FROM on are in GOT
+ *       least 90% of REF's frames from FROM on are in GOT (with MIN: at least
+ *       MIN frames are in both, for two recordings that each lost frames of
+ *       their own, e.g. as overrun on a loaded machine)
  *   rdt-tool suitref SRC.bvh M_PER_UNIT SCALE NOISE_MM DROPOUT ANCHORS SEED OUT.jsonl
  * [SOLVED.jsonl] what retargetd should publish for `retarget-send SRC --distances default
  * --noise-mm NOISE_MM --dropout DROPOUT [--anchors ANCHORS]
@@ -257,7 +259,7 @@ static int cmp_d(const void *a, const void *b)
 }
 
 static int posecmp(const char *ref, const char *got, double mpu, const char *mode, double tol,
-                   int from)
+                   int from, int min)
 {
 	static pc_take a, b;
 	int aligned = !strcmp(mode, "aligned");
@@ -320,7 +322,9 @@ static int posecmp(const char *ref, const char *got, double mpu, const char *mod
 	    "posecmp (%s): %d of %d frames from %d; mean joint error %.2f mm (p95 %.2f, max %.2f); "
 	    "tolerance %.2f mm\n",
 	    mode, n, nref, from, 1e3 * mean, 1e3 * err[(int)(0.95 * (n - 1))], 1e3 * mx, 1e3 * tol);
-	return mean <= tol && n * 10 >= nref * 9 ? 0 : 1;
+	if (min > 0 && n < min)
+		printf("posecmp: %d frames in both, fewer than %d\n", n, min);
+	return mean <= tol && (min > 0 ? n >= min : n * 10 >= nref * 9) ? 0 : 1;
 }
 
 /* ------------------------------------------------------------ suitref */
@@ -646,9 +650,9 @@ int main(int argc, char **argv)
 	if (argc >= 4 && !strcmp(argv[1], "bvhcmp"))
 		return bvhcmp(argv[2], argv[3], argc > 4 ? atof(argv[4]) : 0.01,
 			      argc > 5 ? atoi(argv[5]) : 0);
-	if ((argc == 7 || argc == 8) && !strcmp(argv[1], "posecmp"))
+	if (argc >= 7 && argc <= 9 && !strcmp(argv[1], "posecmp"))
 		return posecmp(argv[2], argv[3], atof(argv[4]), argv[5], atof(argv[6]),
-		               argc > 7 ? atoi(argv[7]) : 0);
+		               argc > 7 ? atoi(argv[7]) : 0, argc > 8 ? atoi(argv[8]) : 0);
 	if ((argc == 10 || argc == 11) && !strcmp(argv[1], "suitref"))
 		return suitref(argv[2], atof(argv[3]), argv[4], atof(argv[5]), atof(argv[6]),
 		               argv[7], strtoull(argv[8], NULL, 0), argv[9],

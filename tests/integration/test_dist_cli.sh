@@ -108,10 +108,14 @@ check "[ $rc -eq 0 ]" "suit: the daemon's poses are the core's on the same measu
 "$tool" suitref "$take" $cmu "$scale" 5 0.1 default 2 "$tmp/suitA-ref.jsonl" "$tmp/suitA.jsonl" &&
   "$tool" posecmp "$tmp/suitA-ref.jsonl" "$tmp/suitA.jsonl" $cmu room 0.005 2; rc=$?
 check "[ $rc -eq 0 ]" "suitA: the daemon's poses are the core's on the same measurements (in the room, 5 mm)"
-# against positions (a bound on gross errors)
-"$tool" posecmp "$tmp/pos.jsonl" "$tmp/suit.jsonl" $cmu aligned 0.05 2; rc=$?
+# against positions (a bound on gross errors), on every frame both streams
+# solved: each drops its own frames as overrun when the machine stalls it
+# (counted by served above), so the frames in both are not 90% of either on
+# a loaded machine (measured: 202 of pos's 229, suit 211, load average 15);
+# at least half the take (120 frames) is compared
+"$tool" posecmp "$tmp/pos.jsonl" "$tmp/suit.jsonl" $cmu aligned 0.05 2 120; rc=$?
 check "[ $rc -eq 0 ]" "suit: the poses are the position stream's up to the solve's error (aligned, 5 cm)"
-"$tool" posecmp "$tmp/pos.jsonl" "$tmp/suitA.jsonl" $cmu room 0.05 2; rc=$?
+"$tool" posecmp "$tmp/pos.jsonl" "$tmp/suitA.jsonl" $cmu room 0.05 2 120; rc=$?
 check "[ $rc -eq 0 ]" "suitA: the poses are the position stream's in the room (5 cm)"
 
 # ------------------------------------------------------ parts lost on the way
@@ -136,11 +140,12 @@ show clean
 check "[ $(counter stream.lossy.frames_out) -gt 150 ] && [ $(lines $tmp/lossy.jsonl) -eq $(counter stream.lossy.frames_out) ]" "lossy suit: still retargeted"
 check "[ $(counter stream.lossy.dist_partial) -gt 0 ] && [ $(counter stream.lossy.drop.duplicate) -gt 0 ]" "lossy suit: frames short of a part solved, duplicates counted"
 check "served clean 241 $tmp/clean.jsonl" "lossy: the clean suit beside it is served"
-"$tool" posecmp "$tmp/clean.jsonl" "$tmp/lossy.jsonl" $cmu room 0.02 2 > "$tmp/lossycmp"; rc=$?
+"$tool" posecmp "$tmp/clean.jsonl" "$tmp/lossy.jsonl" $cmu room 0.02 2 120 > "$tmp/lossycmp"; rc=$?
 cat "$tmp/lossycmp"
 # the clean suit measured without noise too: a lost part's pairs keep the
 # values of the frame before (8 ms at 120 Hz), so the poses are the clean
-# ones up to that motion; fewer frames (the lost ones) are compared
+# ones up to that motion; fewer frames are compared: the lost ones, and
+# each stream's overruns (at least half the take, 120 frames)
 check "grep -q 'mean joint error' $tmp/lossycmp && awk '{ for (i = 1; i <= NF; i++) if (\$i == \"error\") exit !(\$(i + 1) <= 20) }' $tmp/lossycmp" "lossy suit: poses within 2 cm of the clean suit's"
 stop_daemon
 

@@ -73,6 +73,13 @@ int main(int argc, char **argv)
 	cli.set[RD_S_CONTROL] = ctl;
 	cli.set[RD_S_LISTEN] = listen;
 	cli.set[RD_S_BUDGET_MS] = "1000"; /* what is computed, not how fast */
+	/* a pair missing from a frame keeps its value for hold_ms of receive
+	 * time: the local stream's frame is taken in before the UDP one's
+	 * datagrams are read, so a stall of this process between the two
+	 * (a loaded machine) expired a pair in one stream only (local vs UDP
+	 * 0.0197 m apart). Held 10 s, the longest allowed: what is compared is
+	 * the two paths, not the hold (the core's tests have that) */
+	cli.set[RD_S_HOLD_MS] = "10000";
 	cli.set[RD_S_LOG_LEVEL] = "notice";
 	rd_log_init(RD_LOG_NOTICE);
 	rt_err err;

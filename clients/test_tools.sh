@@ -3,9 +3,11 @@
 # one line naming what was wrong), and with retargetd on a free loopback
 # port: a take recorded as BVH + JSON lines, finished cleanly by SIGINT;
 # --timeout with nobody answering (exit 1, nothing written).
-#   test_tools.sh RETARGETD RETARGET_SEND RETARGET_SUB BVH
+#   test_tools.sh RETARGETD RETARGET_SEND RETARGET_SUB BVH RETARGETCTL
+# Nothing here waits a fixed time for something to happen: each step polls
+# the daemon's counters (retargetctl) for what it needs, up to 60 s.
 set -u
-retargetd=$1 send=$2 sub=$3 bvh=$4
+retargetd=$1 send=$2 sub=$3 bvh=$4 ctl=$5
 tmp=$(mktemp -d)
 dpid=
 cleanup() { [ -n "$dpid" ] && kill "$dpid" 2>/dev/null; rm -rf "$tmp"; }
@@ -47,22 +49,42 @@ expect 1 "no pose from 127.0.0.1:$port (the daemon never answered)" \
   "$sub" --from "127.0.0.1:$port" --timeout 0.5 --record "$tmp/none.bvh" --jsonl "$tmp/none.jsonl"
 [ -z "$(ls "$tmp" | grep '^none')" ] || fail "files left behind: $(ls "$tmp")"
 
-"$retargetd" --listen "127.0.0.1:$port" --control "$tmp/control" >"$tmp/daemon.log" 2>&1 &
+# counter NAME: the daemon's counter; until SECONDS CONDITION: poll it
+counter() { "$ctl" --control "$tmp/control" counters 2>/dev/null | awk -v k="$1" '$1 == k { print $2 }'; }
+until_() {
+  end=$(($(date +%s) + $1))
+  until eval "$2"; do
+    [ "$(date +%s)" -lt "$end" ] || return 1
+    sleep 0.05
+  done
+}
+: >"$tmp/empty.conf" # not this machine's /etc/retargetd
+"$retargetd" --config "$tmp/empty.conf" --listen "127.0.0.1:$port" --control "$tmp/control" \
+  >"$tmp/daemon.log" 2>&1 &
 dpid=$!
-sleep 0.3
+until_ 60 '[ -S "$tmp/control" ]' || fail "retargetd did not start in 60 s: $(cat "$tmp/daemon.log")"
 "$sub" --from "127.0.0.1:$port" --record "$tmp/out.bvh" --jsonl "$tmp/out.jsonl" >"$tmp/sub.out" 2>"$tmp/sub.err" &
 spid=$!
-sleep 0.5
+until_ 60 '[ "$(counter subscribers)" = 1 ]' || fail "retarget-sub did not subscribe in 60 s"
 "$send" "$bvh" --to "127.0.0.1:$port" --stream tools --count 120 -q || fail "retarget-send exited $?"
-sleep 0.5
+# every frame taken in, solved or replaced by the next (overrun: a stalled
+# daemon), and every pose solved sent to the subscriber
+until_ 60 '[ "$(counter stream.tools.frames_in)" = 120 ] &&
+  [ $(($(counter stream.tools.frames_out) + $(counter stream.tools.drop.overrun))) -eq 120 ] &&
+  [ "$(counter stream.tools.poses_sent)" = "$(counter stream.tools.frames_out)" ]' ||
+  fail "the daemon did not take in and solve the 120 frames in 60 s"
+out=$(counter stream.tools.frames_out)
 kill -INT "$spid"
 wait "$spid"
 rc=$?
 [ "$rc" -eq 0 ] || fail "retarget-sub after SIGINT exited $rc: $(cat "$tmp/sub.err")"
 [ -z "$(ls "$tmp" | grep 'tmp')" ] || fail "temporary files left: $(ls "$tmp")"
 n=$(wc -l <"$tmp/out.jsonl" 2>/dev/null || echo 0)
-# all 120 on an idle machine; a loaded one may drop a few as overrun
-[ "$n" -ge 100 ] && [ "$n" -le 120 ] || fail "JSON lines: $n, not about 120"
+# the poses it had read when SIGINT came: at most the $out the daemon sent
+# it (all 120 less those dropped as overrun: a stalled daemon), and fewer
+# when SIGINT finds it behind (what it had not read is not written; that
+# every pose sent is recorded is retargetd_cli's, which ends by --timeout)
+[ "$n" -ge 1 ] && [ "$n" -le "$out" ] || fail "JSON lines: $n, not 1 to the $out poses sent"
 grep -q "^Frames: $n\$" "$tmp/out.bvh" || fail "BVH: no 'Frames: $n'"
 grep -q "^ROOT Hips" "$tmp/out.bvh" || fail "BVH: no ROOT Hips"
 grep -q "End Site" "$tmp/out.bvh" || fail "BVH: no End Sites"

@@ -24,6 +24,6 @@ if(TARGET retargetd)
   add_test(NAME client_tools
     COMMAND ${PROJECT_SOURCE_DIR}/clients/test_tools.sh $<TARGET_FILE:retargetd>
             $<TARGET_FILE:retarget-send> $<TARGET_FILE:retarget-sub>
-            ${RT_TEST_DATA}/cmu-mb_13_29-short.bvh)
-  set_tests_properties(client_tools PROPERTIES TIMEOUT 60)
+            ${RT_TEST_DATA}/cmu-mb_13_29-short.bvh $<TARGET_FILE:retargetctl>)
+  set_tests_properties(client_tools PROPERTIES TIMEOUT 240)
 endif()

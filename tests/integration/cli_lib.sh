@@ -39,8 +39,24 @@ start_daemon() {
   "$rd" --config "$tmp/empty.conf" --listen "127.0.0.1:$port" --control "$tmp/control" "$@" \
     2>> "$tmp/retargetd.log" &
   dpid=$!
-  for _ in $(seq 100); do [ -S "$tmp/control" ] && return 0; sleep 0.05; done
+  # its control socket, 60 s at most (a sanitized build on a loaded machine)
+  for _ in $(seq 1200); do
+    [ -S "$tmp/control" ] && return 0
+    kill -0 "$dpid" 2>/dev/null || break
+    sleep 0.05
+  done
   bad "retargetd did not start"; cat "$tmp/retargetd.log"; exit 1
+}
+
+# subscribed N: wait until the daemon has taken N subscriptions in all
+# (subscribers_total; read it before starting the subscribers), so that a
+# sender started then is seen from its first frame; 60 s at most
+subscribed() {
+  for _ in $(seq 1200); do
+    [ "$(counter subscribers_total)" -ge "$1" ] && return 0
+    sleep 0.05
+  done
+  bad "the daemon did not take $1 subscriptions in 60 s"
 }
 
 stop_daemon() {

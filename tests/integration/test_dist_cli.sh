@@ -81,13 +81,17 @@ done
 # hold (the core's tests have that).
 daemon_conf=$(printf '[daemon]\nstream_timeout_ms = 86400000\nhold_ms = 10000\n')
 start_daemon --scale "$scale" --budget-ms 1000
+# (each subscriber is in before its sender starts, and waits 5 s for a pose:
+# a sender that starts slowly or a daemon stalled for a second must not end
+# it early)
 take_as() { # STREAM RETARGET-SEND-OPTIONS...
-  local s=$1 p
+  local s=$1 p n0
   shift
+  n0=$(counter subscribers_total)
   "$sub" --from "127.0.0.1:$port" --stream "$s" --record "$tmp/$s.bvh" --jsonl "$tmp/$s.jsonl" \
-    --timeout 1 -q &
+    --timeout 5 -q &
   p=$!
-  sleep 0.3
+  subscribed $((n0 + 1))
   "$send" "$take" --to "127.0.0.1:$port" --stream "$s" --rate 120 -q "$@"
   wait $p
 }
@@ -128,11 +132,12 @@ start_daemon --scale "$scale" --budget-ms 1000
 pport=$("$tool" port)
 "$tool" proxy "$pport" "$port" 10 10 10 4 > "$tmp/proxy.out" &
 bg+=($!)
-"$sub" --from "127.0.0.1:$port" --stream lossy --jsonl "$tmp/lossy.jsonl" --timeout 1.5 -q &
+n0=$(counter subscribers_total)
+"$sub" --from "127.0.0.1:$port" --stream lossy --jsonl "$tmp/lossy.jsonl" --timeout 5 -q &
 s1=$!
-"$sub" --from "127.0.0.1:$port" --stream clean --jsonl "$tmp/clean.jsonl" --timeout 1.5 -q &
+"$sub" --from "127.0.0.1:$port" --stream clean --jsonl "$tmp/clean.jsonl" --timeout 5 -q &
 s2=$!
-sleep 0.3
+subscribed $((n0 + 2))
 "$send" "$take" --to "127.0.0.1:$pport" --stream lossy --rate 120 --distances default \
   --anchors default -q &
 l=$!

@@ -36,14 +36,17 @@ start_daemon --target "$tmp/avatar.vrm"
 check "! grep -qi error $tmp/retargetd.log" "retargetd starts with --target AVATAR.vrm"
 
 serve() { # STREAM: send the avatar take, subscribe, check every frame served
-  # 30 Hz: a frame period leaves room on a loaded machine
-  "$sub" --from "127.0.0.1:$port" --stream "$1" --jsonl "$tmp/$1.jsonl" --timeout 1.5 -q &
+  # 30 Hz: a frame period leaves room on a loaded machine. The subscriber
+  # is in before the sender starts, and waits 5 s for a pose (a slow start
+  # or a stalled daemon must not end it early)
+  local n0
+  n0=$(counter subscribers_total)
+  "$sub" --from "127.0.0.1:$port" --stream "$1" --jsonl "$tmp/$1.jsonl" --timeout 5 -q &
   spid=$!
-  sleep 0.3
+  subscribed $((n0 + 1))
   "$send" "$tmp/godette.bvh" --to "127.0.0.1:$port" --stream "$1" --rate 30 -q
   wait "$spid"
   spid=
-  sleep 0.3
   show "$1"
 }
 serve vr
@@ -52,8 +55,9 @@ check "served vr 241 $tmp/vr.jsonl" "a stream in the avatar's skeleton is served
 # SIGHUP with the avatar broken: the reload is refused, the profile stays
 head -c 4096 "$data/Godette_vrm_v4.vrm" >"$tmp/avatar.vrm"
 kill -HUP "$dpid"
-for _ in $(seq 100); do grep -q 'configuration unchanged' "$tmp/retargetd.log" && break; sleep 0.05; done
-check "grep -q 'SIGHUP: .*avatar.vrm: .*truncated.*; configuration unchanged' $tmp/retargetd.log" \
+# (reading the avatar again takes a while on a loaded machine: 60 s at most)
+for _ in $(seq 1200); do grep -q 'configuration unchanged' "$tmp/retargetd.log" && break; sleep 0.05; done
+check "grep -q 'reload: .*avatar.vrm: .*truncated.*; configuration unchanged' $tmp/retargetd.log" \
   "SIGHUP with a truncated avatar: refused, the file named"
 check "[ $(counter reloads) -eq 0 ]" "no reload counted"
 serve vr2

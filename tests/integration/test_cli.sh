@@ -250,7 +250,9 @@ check "served calm 241 $tmp/calm.jsonl" "flood: the stream beside it is served"
 check "[ $rc -eq 0 ]" "a subscriber that never echoes gets one small Cookie per Subscribe, nothing else"
 
 # ------------------------------------------------------------- signals
-kill -HUP "$dpid"; sleep 0.3
+kill -HUP "$dpid"
+# (the reload happens on the daemon's next wakeup: polled, 60 s at most)
+for _ in $(seq 1200); do [ "$(counter reloads)" -ge 1 ] && break; sleep 0.05; done
 check "[ $(counter reloads) -eq 1 ]" "SIGHUP re-reads the config"
 # retargetctl reload (the unit's ExecReload=): the daemon's verdict
 "$ctl" --control "$tmp/control" reload > "$tmp/out" 2>&1; rc=$?

@@ -568,7 +568,10 @@ static void retire(void)
 	char conf[128];
 	snprintf(conf, sizeof conf, "/tmp/rdt-retire-%d.conf", (int)getpid());
 	FILE *f = fopen(conf, "w");
-	fprintf(f, "[daemon]\nstream_timeout_ms = 400\n");
+	/* 2 s: B, which goes on, must not look silent that long; with 400 ms
+	 * a sanitized build on a loaded machine stalled B past it (B retired
+	 * too) */
+	fprintf(f, "[daemon]\nstream_timeout_ms = 2000\n");
 	fclose(f);
 	const char *args[] = {"--config", conf, NULL};
 	scene s;
@@ -580,7 +583,7 @@ static void retire(void)
 		rdt_sender_frame(&s.a, i, (uint64_t)i, rdt_now_ns(), NULL, NULL);
 		tick_b(&s, 4);
 	}
-	/* A goes silent for 0.6 s (of the clock, not of ticks: a loaded
+	/* A goes silent for 2.5 s (of the clock, not of ticks: a loaded
 	 * machine stretches and shrinks them) while B goes on, and until the
 	 * daemon has looked (it retires on its loop's wakeups: a stalled one
 	 * later), 60 s at most */
@@ -589,7 +592,7 @@ static void retire(void)
 	do {
 		tick_b(&s, 4);
 		retired = C(&s, "streams_retired"), astill = C(&s, "stream.A.frames_in");
-	} while (rdt_now_ns() - t_silent < 600000000 ||
+	} while (rdt_now_ns() - t_silent < 2500000000 ||
 		 (retired == 0 && rdt_now_ns() - t_silent < 60 * (int64_t)1000000000));
 	/* A comes back without announcing: it must be asked to */
 	int asked = 0;

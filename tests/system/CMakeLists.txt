@@ -32,7 +32,8 @@ add_test(NAME system_install
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/test_install.sh ${CMAKE_BINARY_DIR})
 set_tests_properties(system_install PROPERTIES TIMEOUT 120)
 
-# apt install / purge of the package in a fresh debootstrap'ed Debian 12.
+# apt install / purge of the package in a fresh minbase Debian 12 (an
+# overlay of a debootstrap cached by debian_root.sh, shared with system_boot).
 # Release builds only: a sanitizer build's binaries need libasan, which a
 # fresh Debian does not have (and the package is the release one).
 if(NOT RT_SANITIZE)

@@ -19,11 +19,10 @@
 # usage: test_boot.sh BUILD_DIR INSTALL_PREFIX SOURCE_DIR
 #
 # The root: minbase bookworm with systemd, udev and the package's
-# dependencies (read from the .deb), in $RD_TEST_CACHE (default
-# ${XDG_CACHE_HOME:-/var/cache}/retargetd-tests), one directory per key
-# (CACHE_VERSION and the package list; bump CACHE_VERSION or delete the
-# directory to refresh it). Each run boots an overlay of it, so the cache is
-# never changed. Building it fetches ~100 MB of Debian packages (133 s
+# dependencies (read from the .deb), cached by debian_root.sh (shared with
+# system_deb_apt) in $RD_TEST_CACHE (default
+# ${XDG_CACHE_HOME:-/var/cache}/retargetd-tests), one directory per package
+# list. Each run boots an overlay of it, so the cache is never changed. Building it fetches ~100 MB of Debian packages (133 s
 # here); a warm run took 102 s alone on 2 loaded cores, 150-210 s beside
 # other tests and builds.
 #
@@ -35,7 +34,6 @@
 # whole run.
 set -u
 B=$1 PREFIX=$2 SRC=$3
-CACHE_VERSION=1
 LIMIT=${RD_BOOT_TIMEOUT:-900}
 t0=$SECONDS
 
@@ -57,6 +55,8 @@ tmp=$(mktemp -d "${TMPDIR:-/var/tmp}/rd-boot.XXXXXX")
 name=rdboot-$$
 ns="" pid1="" R="" R2=""
 mounts=()
+# debian_root, overlay, unmount_all
+. "$SRC/tests/system/debian_root.sh"
 
 cleanup() {
 	trap - EXIT TERM INT
@@ -70,13 +70,9 @@ cleanup() {
 		fi
 		wait "$ns" 2>/dev/null
 	fi
-	local i
-	for ((i = ${#mounts[@]} - 1; i >= 0; i--)); do
-		umount "${mounts[$i]}" 2>/dev/null || umount -l "${mounts[$i]}" 2>/dev/null
-	done
 	rmdir "/run/systemd/nspawn/propagate/$name" 2>/dev/null
 	# never rm -rf into a mount that is still there
-	if awk -v t="$tmp/" 'index($2, t) == 1 { found = 1 } END { exit !found }' /proc/self/mounts; then
+	if ! unmount_all; then
 		echo "warning: left $tmp: still mounted" >&3
 	else
 		rm -rf "$tmp"
@@ -124,52 +120,16 @@ deps=$(dpkg-deb -f "$deb" Depends Recommends | sed 's/^[A-Za-z]*: //; s/([^)]*)/
 include="systemd,systemd-sysv,udev,procps,${deps%,}"
 
 # ---------------------------------------------------------- the cache
-cache_root=${RD_TEST_CACHE:-${XDG_CACHE_HOME:-/var/cache}/retargetd-tests}
-key=bookworm-v$CACHE_VERSION-$(printf '%s' "$include" | sha256sum | cut -c1-12)
-base=$cache_root/$key
-mkdir -p "$cache_root" || skip "cannot create the cache $cache_root"
-exec 9>"$cache_root/.lock"
-flock 9 # one debootstrap at a time, by any run
-if [ -f "$base/.complete" ]; then
-	ok "cached Debian 12 root $key"
-else
-	mirror=$(sed -n 's/^URIs: *//p' /etc/apt/sources.list.d/debian.sources 2>/dev/null | head -1)
-	[ -n "$mirror" ] || mirror=http://deb.debian.org/debian
-	rm -rf "$base.new"
-	t=$SECONDS
-	if ! timeout 1200 debootstrap --variant=minbase --include="$include" bookworm "$base.new" "$mirror" \
-		>"$tmp/debootstrap.log" 2>&1; then
-		tail -5 "$tmp/debootstrap.log"
-		rm -rf "$base.new"
-		skip "debootstrap could not fetch bookworm from $mirror"
-	fi
-	echo rdboot >"$base.new/etc/hostname"
+# (debian_root.sh: one cached root per package list, shared with
+# system_deb_apt; overlays of it)
+root_setup() { # DIR: a new cached root
+	echo rdboot >"$1/etc/hostname"
 	# nothing in the background that takes the dpkg lock or the network
 	for u in apt-daily.timer apt-daily-upgrade.timer dpkg-db-backup.timer e2scrub_all.timer; do
-		ln -sf /dev/null "$base.new/etc/systemd/system/$u"
+		ln -sf /dev/null "$1/etc/systemd/system/$u"
 	done
-	chroot "$base.new" apt-get clean >/dev/null 2>&1
-	echo "$include" >"$base.new/.complete"
-	# older keys are stale: one root of ~270 MB is enough
-	for old in "$cache_root"/bookworm-v*; do
-		[ "$old" != "$base.new" ] && [ -d "$old" ] && rm -rf "$old"
-	done
-	mv "$base.new" "$base"
-	ok "made the Debian 12 root $key in $((SECONDS - t)) s"
-fi
-flock -u 9
-
-# overlay NAME: a writable view of the cached root at $tmp/NAME/root (the
-# cache is its lower layer and never written)
-overlay() {
-	local d=$tmp/$1
-	mkdir -p "$d/upper" "$d/work" "$d/root"
-	if mount -t overlay overlay -o "lowerdir=$base,upperdir=$d/upper,workdir=$d/work" "$d/root" 2>/dev/null; then
-		mounts+=("$d/root")
-	else
-		cp -a "$base/." "$d/root/" # no overlayfs here: a copy
-	fi
 }
+debian_root "$include" root_setup
 
 # --------------------------------------- installed as an image is built
 # chroot, no systemd running: postinst must enable the units all the same

@@ -1,24 +1,28 @@
-#!/bin/sh
-# The Debian package on a fresh Debian 12: debootstrap a minbase bookworm
-# root, `apt-get install ./retargetd_*.deb` in it (pulling the runtime
-# dependencies from Debian's archive), check the group, the binaries and
-# the config, then purge it and check nothing is left.
+#!/usr/bin/env bash
+# The Debian package on a fresh Debian 12: a minbase bookworm root (plain
+# debootstrap --variant=minbase, nothing added; cached by debian_root.sh,
+# shared with system_boot, and used through an overlay, so every run starts
+# from the same fresh root), `apt-get install ./retargetd_*.deb` in it
+# (pulling the runtime dependencies from Debian's archive), check the
+# group, the binaries and the config, then purge it and check nothing is
+# left. Making the root took 4-5 min beside other tests; a cached run skips
+# that.
 # usage: test_deb_apt.sh BUILD_DIR INSTALL_PREFIX
 # Skips (77) without root, debootstrap, or a reachable Debian archive.
 set -u
 B=$1 PREFIX=$2
-[ "$(id -u)" -eq 0 ] || { echo "skip: needs root (chroot)"; exit 77; }
-for t in cpack debootstrap chroot; do
-  command -v $t >/dev/null 2>&1 || { echo "skip: no $t"; exit 77; }
+skip() { echo "skip: $*"; exit 77; }
+[ "$(id -u)" -eq 0 ] || skip "needs root (chroot)"
+for t in cpack debootstrap chroot flock timeout mount; do
+  command -v $t >/dev/null 2>&1 || skip "no $t"
 done
-[ "$PREFIX" = /usr ] || { echo "skip: configured with CMAKE_INSTALL_PREFIX=$PREFIX"; exit 77; }
-mirror=$(sed -n 's/^URIs: *//p' /etc/apt/sources.list.d/debian.sources 2>/dev/null | head -1)
-[ -n "$mirror" ] || mirror=http://deb.debian.org/debian
-tmp=$(mktemp -d)
-R="$tmp/root"
-cleanup() {
-  umount "$R/proc" 2>/dev/null
-  rm -rf "$tmp"
+[ "$PREFIX" = /usr ] || skip "configured with CMAKE_INSTALL_PREFIX=$PREFIX"
+tmp=$(mktemp -d "${TMPDIR:-/var/tmp}/rd-debapt.XXXXXX")
+mounts=()
+# debian_root, overlay, unmount_all
+. "$(dirname "$0")/debian_root.sh"
+cleanup() { # never rm -rf into a mount that is still there
+  if unmount_all; then rm -rf "$tmp"; else echo "warning: left $tmp: still mounted"; fi
 }
 trap cleanup EXIT
 fail=0
@@ -29,14 +33,11 @@ cpack -G DEB --config "$B/CPackConfig.cmake" -B "$tmp/out" >"$tmp/cpack.log" 2>&
   { cat "$tmp/cpack.log"; echo "FAIL cpack"; exit 1; }
 deb=$(ls "$tmp"/out/retargetd_*.deb | head -1)
 
-if ! debootstrap --variant=minbase bookworm "$R" "$mirror" >"$tmp/debootstrap.log" 2>&1; then
-  tail -5 "$tmp/debootstrap.log"
-  echo "skip: debootstrap could not fetch bookworm from $mirror"
-  exit 77
-fi
-ok "debootstrap minbase bookworm"
+debian_root ""
+overlay fresh
+R=$tmp/fresh/root
 cp "$deb" "$R/tmp/"
-mount -t proc proc "$R/proc"
+mount -t proc proc "$R/proc" && mounts+=("$R/proc")
 in_root() { chroot "$R" env DEBIAN_FRONTEND=noninteractive PATH=/usr/sbin:/usr/bin:/sbin:/bin "$@"; }
 if in_root sh -c "apt-get update -qq && apt-get install -y -qq /tmp/$(basename "$deb")" >"$tmp/apt.log" 2>&1; then
   ok "apt-get install ./$(basename "$deb")"

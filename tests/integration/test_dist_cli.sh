@@ -20,7 +20,8 @@
 #   anchors, as they are with anchors (placed in the room). Measured: the
 #   same to the printed precision (0.00 mm). What may differ on a loaded
 #   machine: receive times stand for frame times (a pair's value is held
-#   100 ms: a stall that long drops it in the daemon only), and a daemon
+#   hold_ms, 100 ms by default: a stall that long would drop it in the
+#   daemon only, so the daemons here hold it 10 s), and a daemon
 #   more than a frame late may take in a part of the next frame before it
 #   solves one. A unit error (CMU vs cm: x5.6), a node id off by one or
 #   anchors in the wrong axes give tens of centimetres; the same with the
@@ -72,15 +73,29 @@ for args in "--noise-mm 5" "--distances default --noise-mm -1" "--distances defa
 done
 
 # --------------------------------- suits and positions, one after the other
-# (one stream at a time: a sanitized build on a shared machine keeps up)
+# (one stream at a time: a sanitized build on a shared machine keeps up).
+# The counters of all three are read after the last: on a loaded machine
+# that can be more than the default stream_timeout_ms (10 s) after the
+# first stream's last frame, which would retire it with its counters, so
+# the daemons here keep a silent stream for a day (retirement is
+# test_faults_wire's). And a pair missing from a frame keeps its value
+# 10 s of receive time (hold_ms, the longest allowed; default 100 ms), so
+# that a daemon stalled that long does not drop a pair that suitref (frame
+# times) holds: what is compared is the daemon against the core, not the
+# hold (the core's tests have that).
+daemon_conf=$(printf '[daemon]\nstream_timeout_ms = 86400000\nhold_ms = 10000\n')
 start_daemon --scale "$scale" --budget-ms 1000
+# (each subscriber is in before its sender starts, and waits 5 s for a pose:
+# a sender that starts slowly or a daemon stalled for a second must not end
+# it early)
 take_as() { # STREAM RETARGET-SEND-OPTIONS...
-  local s=$1 p
+  local s=$1 p n0
   shift
+  n0=$(counter subscribers_total)
   "$sub" --from "127.0.0.1:$port" --stream "$s" --record "$tmp/$s.bvh" --jsonl "$tmp/$s.jsonl" \
-    --timeout 1 -q &
+    --timeout 5 -q &
   p=$!
-  sleep 0.3
+  subscribed $((n0 + 1))
   "$send" "$take" --to "127.0.0.1:$port" --stream "$s" --rate 120 -q "$@"
   wait $p
 }
@@ -119,10 +134,14 @@ check "[ $rc -eq 0 ]" "suitU: the daemon's poses are the core's on the same UWB-
 "$tool" suitref "$take" $cmu "$scale" uwb 0.1 default 4 "$tmp/suitUA-ref.jsonl" "$tmp/suitUA.jsonl" &&
   "$tool" posecmp "$tmp/suitUA-ref.jsonl" "$tmp/suitUA.jsonl" $cmu room 0.005 2; rc=$?
 check "[ $rc -eq 0 ]" "suitUA: the daemon's poses are the core's on the same UWB-model measurements (in the room, 5 mm)"
-# against positions (a bound on gross errors)
-"$tool" posecmp "$tmp/pos.jsonl" "$tmp/suit.jsonl" $cmu aligned 0.05 2; rc=$?
+# against positions (a bound on gross errors), on every frame both streams
+# solved: each drops its own frames as overrun when the machine stalls it
+# (counted by served above), so the frames in both are not 90% of either on
+# a loaded machine (measured: 202 of pos's 229, suit 211, load average 15);
+# at least half the take (120 frames) is compared
+"$tool" posecmp "$tmp/pos.jsonl" "$tmp/suit.jsonl" $cmu aligned 0.05 2 120; rc=$?
 check "[ $rc -eq 0 ]" "suit: the poses are the position stream's up to the solve's error (aligned, 5 cm)"
-"$tool" posecmp "$tmp/pos.jsonl" "$tmp/suitA.jsonl" $cmu room 0.05 2; rc=$?
+"$tool" posecmp "$tmp/pos.jsonl" "$tmp/suitA.jsonl" $cmu room 0.05 2 120; rc=$?
 check "[ $rc -eq 0 ]" "suitA: the poses are the position stream's in the room (5 cm)"
 
 # ------------------------------------------------------ parts lost on the way
@@ -130,11 +149,12 @@ start_daemon --scale "$scale" --budget-ms 1000
 pport=$("$tool" port)
 "$tool" proxy "$pport" "$port" 10 10 10 4 > "$tmp/proxy.out" &
 bg+=($!)
-"$sub" --from "127.0.0.1:$port" --stream lossy --jsonl "$tmp/lossy.jsonl" --timeout 1.5 -q &
+n0=$(counter subscribers_total)
+"$sub" --from "127.0.0.1:$port" --stream lossy --jsonl "$tmp/lossy.jsonl" --timeout 5 -q &
 s1=$!
-"$sub" --from "127.0.0.1:$port" --stream clean --jsonl "$tmp/clean.jsonl" --timeout 1.5 -q &
+"$sub" --from "127.0.0.1:$port" --stream clean --jsonl "$tmp/clean.jsonl" --timeout 5 -q &
 s2=$!
-sleep 0.3
+subscribed $((n0 + 2))
 "$send" "$take" --to "127.0.0.1:$pport" --stream lossy --rate 120 --distances default \
   --anchors default -q &
 l=$!
@@ -147,11 +167,12 @@ show clean
 check "[ $(counter stream.lossy.frames_out) -gt 150 ] && [ $(lines $tmp/lossy.jsonl) -eq $(counter stream.lossy.frames_out) ]" "lossy suit: still retargeted"
 check "[ $(counter stream.lossy.dist_partial) -gt 0 ] && [ $(counter stream.lossy.drop.duplicate) -gt 0 ]" "lossy suit: frames short of a part solved, duplicates counted"
 check "served clean 241 $tmp/clean.jsonl" "lossy: the clean suit beside it is served"
-"$tool" posecmp "$tmp/clean.jsonl" "$tmp/lossy.jsonl" $cmu room 0.02 2 > "$tmp/lossycmp"; rc=$?
+"$tool" posecmp "$tmp/clean.jsonl" "$tmp/lossy.jsonl" $cmu room 0.02 2 120 > "$tmp/lossycmp"; rc=$?
 cat "$tmp/lossycmp"
 # the clean suit measured without noise too: a lost part's pairs keep the
 # values of the frame before (8 ms at 120 Hz), so the poses are the clean
-# ones up to that motion; fewer frames (the lost ones) are compared
+# ones up to that motion; fewer frames are compared: the lost ones, and
+# each stream's overruns (at least half the take, 120 frames)
 check "grep -q 'mean joint error' $tmp/lossycmp && awk '{ for (i = 1; i <= NF; i++) if (\$i == \"error\") exit !(\$(i + 1) <= 20) }' $tmp/lossycmp" "lossy suit: poses within 2 cm of the clean suit's"
 stop_daemon
 

@@ -148,7 +148,7 @@ typedef struct rt_dist_state {
 	int *mds_pt;	       /* the sensed points, mds_cap */
 	double *mB, *mV;       /* mds_cap^2 each */
 	double (*mX)[3];       /* mds_cap */
-	long since_cold;       /* frames since the last cold solve */
+	long since_cold;       /* frames (of the frame clock) since the last cold solve */
 	double prev_stress;    /* the wearer solve's, previous frame */
 	/* chirality (see chirality()) */
 	int chiral_ok, chiral_sign;
@@ -167,6 +167,13 @@ typedef struct rt_dist_state {
 	double dt_ring[RT_DIST_NOISE_N];
 	double frame_time;	/* given (rt_retargeter_set_frame_time), 0: none */
 	long ndt;
+	/* the frame clock (with a frame time): the frame being solved, in
+	 * frames since the first solve, advanced by the frame indices given
+	 * (rt_retargeter_set_frame_index; one a solve without them) */
+	int64_t idx_next, idx_last; /* given; the last solve's */
+	int idx_set;
+	int64_t fclock;		/* the last solve's frame */
+	int gap;		/* frames since the last solve (this solve's) */
 	double q, v2;		/* process noise intensity, initial rate variance */
 	rt_track *ytrk;		/* np x 3: the wearer's pose */
 	rt_noise_est yne;
@@ -179,6 +186,8 @@ typedef struct rt_dist_state {
 static void chiral_setup(const rt_rig *rig, rt_dist_state *s);
 static void filter_reset(rt_dist_state *s);
 static int64_t hold_clock(const rt_retargeter *r, int64_t t_ns);
+static int64_t frame_clock(const rt_retargeter *r);
+static int frame_gap(const rt_retargeter *r);
 
 static void rest_points(const rt_rig *rig, double (*pts)[3])
 {
@@ -396,6 +405,12 @@ int rt_retargeter_set_frame_time(rt_retargeter *r, double seconds, rt_err *err)
 	return 0;
 }
 
+void rt_retargeter_set_frame_index(rt_retargeter *r, int64_t index)
+{
+	r->dist->idx_next = index;
+	r->dist->idx_set = 1;
+}
+
 /* ------------------------------------------------------------- updates */
 
 int rt_retarget_dist_update(rt_retargeter *r, const rt_dist_meas *m, int n, int64_t t_ns,
@@ -475,6 +490,31 @@ static int64_t hold_ns(const rt_retargeter *r)
 	return (int64_t)(r->opt.hold_ms * 1e6 + (ft > 0 ? 0.5 * ft * 1e9 : 0));
 }
 
+/* Frames from the last solve to the one about to be solved: 1, or with
+ * frame indices given (rt_retargeter_set_frame_index) their difference,
+ * so that frames never solved (lost, or replaced by a newer one before
+ * their solve: a daemon's overrun) are steps of the temporal model without
+ * a measurement and the filters run on the frames' time, not the solves'.
+ * At most the hold in frames and one more: past it every measurement has
+ * dropped out (the wearer's pose track is then predicted no further). */
+static int frame_gap(const rt_retargeter *r)
+{
+	const rt_dist_state *s = r->dist;
+	double ft = s->frame_time;
+	if (r->frames == 0 || !(ft > 0) || !s->idx_set)
+		return 1;
+	int64_t d = s->idx_next - s->idx_last;
+	int64_t gmax = (int64_t)(r->opt.hold_ms * 1e-3 / ft) + 2;
+	return d < 1 ? 1 : d > gmax ? (int)gmax : (int)d;
+}
+
+/* The frame about to be solved on the frame clock: 0 first, then the last
+ * solve's and frame_gap. */
+static int64_t frame_clock(const rt_retargeter *r)
+{
+	return r->frames == 0 ? 0 : r->dist->fclock + frame_gap(r);
+}
+
 /* The clock measurements are held by: with a frame time, the frames
  * solved (the frame about to be solved, times the frame time), so that a
  * pair is held for the same frames whatever the times it came with (a
@@ -485,7 +525,7 @@ static int64_t hold_ns(const rt_retargeter *r)
 static int64_t hold_clock(const rt_retargeter *r, int64_t t_ns)
 {
 	double ft = r->dist->frame_time;
-	return ft > 0 ? (int64_t)llround((double)r->frames * ft * 1e9) : t_ns;
+	return ft > 0 ? (int64_t)llround((double)frame_clock(r) * ft * 1e9) : t_ns;
 }
 
 static inline int live(int64_t t, double c, int64_t now, int64_t hold)
@@ -542,6 +582,10 @@ static void filter_reset(rt_dist_state *s)
 	s->t_solve = 0;
 	s->dt_nom = 0;
 	s->ndt = 0;
+	s->fclock = 0;
+	s->idx_last = 0;
+	s->idx_set = 0;
+	s->gap = 1;
 }
 
 /* |z - 2 z1 + z2| / (0.3186 sqrt 6): the lower quartile of |N(0, 1)| is
@@ -564,10 +608,18 @@ static void noise_update(rt_noise_est *ne, double *scr, int n)
 	ne->sig2 = rt_track_select(tmp, m, m / 2);
 }
 
-/* One step of one track; collects the raw second difference into scr. */
+/* One step of one track over gap frames of dt; collects the raw second
+ * difference into scr. A fresh measurement was taken age frames before
+ * the frame solved (0 but in a frame never solved: a daemon's overrun):
+ * the track is predicted to that frame, updated, and predicted on; the
+ * frames between are steps without a measurement. One of a frame after it
+ * (age < 0: a newer frame's part came before this frame's solve) is taken
+ * as this frame's (held back for its own frame instead, this frame
+ * predicted: 8.4 mm against 2.2-2.8 in test_dist_wire's lossy stream).
+ * Second differences only of measurements of consecutive frames. */
 static int track_one(rt_track *t, unsigned char *fresh, int is_live, double z, double conf,
-		     double sig2, double floor2, double dt, double q, double v2, double *scr,
-		     int *nscr)
+		     double sig2, double floor2, double dt, int gap, int age, double q, double v2,
+		     double *scr, int *nscr)
 {
 	int cut = 0;
 	if (!is_live) {
@@ -578,22 +630,42 @@ static int track_one(rt_track *t, unsigned char *fresh, int is_live, double z, d
 	}
 	double R = fmax(sig2, floor2) / (conf > 1e-6 ? conf : 1e-6);
 	if (*fresh) {
+		age = age < 0 ? 0 : age >= gap ? gap - 1 : age;
+		if (gap != 1 || age != 0)
+			t->nz = 0;
 		if (t->nz >= 2)
 			scr[(*nscr)++] = fabs(z - 2 * t->z1 + t->z2);
 		t->z2 = t->z1;
 		t->z1 = z;
 		t->nz++;
-		if (!t->on)
+		if (!t->on) {
 			rt_track_start(t, z, R, v2);
-		else
+			if (age > 0)
+				rt_track_step(t, age * dt, q, 0, 0, R);
+		} else {
+			if (gap - age > 1)
+				rt_track_step(t, (gap - age - 1) * dt, q, 0, 0, R);
 			cut = rt_track_step(t, dt, q, 1, z, R) > RT_DIST_CUT ? 1 : -1;
+			if (age > 0)
+				rt_track_step(t, age * dt, q, 0, 0, R);
+		}
 	} else {
 		t->nz = 0;
 		if (t->on)
-			rt_track_step(t, dt, q, 0, 0, R);
+			rt_track_step(t, gap * dt, q, 0, 0, R);
 	}
 	*fresh = 0;
 	return cut;
+}
+
+/* How many frames before now a measurement stamped t (the hold clock) was
+ * taken: 0 without a frame time. */
+static int meas_age(const rt_dist_state *s, int64_t now, int64_t t)
+{
+	if (!(s->frame_time > 0))
+		return 0;
+	double a = (double)(now - t) * 1e-9 / s->frame_time;
+	return a > 1e6 ? 1000000 : a < -1e6 ? -1000000 : (int)lround(a);
 }
 
 /* A cut: most of the tracks updated this frame were surprised by more
@@ -645,8 +717,8 @@ static void filter_step(rt_retargeter *r, int64_t now)
 		if (s->kind[k] == 1)
 			continue;
 		int c = track_one(&s->trk[k], &s->fresh[k], live(s->t_meas[k], s->conf[k], now, hold),
-				  s->meas[k], s->conf[k], s->ne.sig2, floor2, dt, s->q, s->v2, s->scr,
-				  &n);
+				  s->meas[k], s->conf[k], s->ne.sig2, floor2, dt, s->gap,
+				  meas_age(s, now, s->t_meas[k]), s->q, s->v2, s->scr, &n);
 		nup += c != 0;
 		nsur += c > 0;
 		s->cut[k] = c > 0;
@@ -659,8 +731,8 @@ static void filter_step(rt_retargeter *r, int64_t now)
 			for (int a = 0; a < s->nanchors; a++) {
 				int k = q * RT_MAX_ANCHORS + a;
 				track_one(&s->atrk[k], &s->afresh[k], live(s->at[k], s->ac[k], now, hold),
-					  s->ar[k], s->ac[k], s->ane.sig2, floor2, dt, s->q, s->v2, s->scr,
-					  &n);
+					  s->ar[k], s->ac[k], s->ane.sig2, floor2, dt, s->gap,
+					  meas_age(s, now, s->at[k]), s->q, s->v2, s->scr, &n);
 			}
 		noise_update(&s->ane, s->scr, n);
 	}
@@ -680,7 +752,7 @@ static void pose_filter(rt_retargeter *r, int64_t now)
 		for (int i = 0; i < 3; i++) {
 			unsigned char fr = 1;
 			int c = track_one(&s->ytrk[q * 3 + i], &fr, 1, y[q][i], 1, s->yne.sig2, floor2,
-					  dt, s->yq, s->v2, s->scr, &n);
+					  dt, s->gap, 0, s->yq, s->v2, s->scr, &n);
 			nup += c != 0;
 			nsur += c > 0;
 			s->cut[q * 3 + i] = c > 0;
@@ -1367,7 +1439,7 @@ static int solve_wearer(rt_retargeter *r, int first, int64_t deadline, rt_solve_
 	for (int k = 0; k < rig->npairs; k++)
 		scale += s->ws[k] * s->ds[k] * s->ds[k];
 	int jump = info->stress > RT_DIST_JUMP * s->prev_stress + 1e-9 * scale;
-	if (rc || info->deadline_hit || !(jump || ++s->since_cold >= RT_DIST_RESEED))
+	if (rc || info->deadline_hit || !(jump || (s->since_cold += s->gap) >= RT_DIST_RESEED))
 		return rc;
 	/* a jump, or time to check that the warm start has not settled in a
 	 * wrong minimum: solve from the MDS start too and keep the better (by
@@ -1411,6 +1483,7 @@ int rt_retarget_dist_solve(rt_retargeter *r, int64_t t_ns, double *tgt_frame,
 	 * the prediction) */
 	memcpy(s->y_prev, r->p_prev, sizeof(double[3]) * (size_t)np);
 	memcpy(r->p_prev, r->p, sizeof(double[3]) * (size_t)np);
+	s->gap = frame_gap(r);
 	const int64_t th = hold_clock(r, t_ns);
 	filter_step(r, th);
 	fs.pairs_measured = build_source(r, th);
@@ -1452,6 +1525,8 @@ int rt_retarget_dist_solve(rt_retargeter *r, int64_t t_ns, double *tgt_frame,
 		memcpy(r->p_prev, s->yrawprev, sizeof(double[3]) * (size_t)np);
 	}
 	rt_pose_rotations(rig, NULL, (const double(*)[3])r->x, tgt_frame);
+	s->fclock = frame_clock(r);
+	s->idx_last = s->idx_next;
 	r->frames++;
 	fs.frame_us = (double)(rt_now_ns() - t0) / 1e3;
 	if (st)

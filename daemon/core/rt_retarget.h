@@ -163,6 +163,14 @@ int rt_retargeter_set_anchors(rt_retargeter *r, int n, const double (*pos)[3],
  * Returns 0 or RT_ERR_INVALID (negative or not finite). */
 int rt_retargeter_set_frame_time(rt_retargeter *r, double seconds, rt_err *err);
 
+/* With a frame time: the index of the frame the next measurements
+ * (rt_retarget_dist_update) and the next solve belong to (a stream's
+ * sequence number: any origin, increasing). Frames skipped between two
+ * solves (lost, or never solved: a daemon's overrun) are then steps of the
+ * temporal model without a measurement and held measurements age by them.
+ * Not called, every solve is the frame after the last one. */
+void rt_retargeter_set_frame_index(rt_retargeter *r, int64_t index);
+
 /* Take in measurements at time t_ns (any clock, monotonic per stream):
  * each replaces the held value of its pair. Pairs of two joints at the
  * same point (a zero-length bone) and bone pairs (the skeleton knows their

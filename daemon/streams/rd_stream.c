@@ -481,6 +481,9 @@ int rd_stream_dist_take(rd_daemon *d, rd_stream *s, uint64_t seq, int64_t captur
 	/* kernel receive stamps may step back a little between batches:
 	 * the retargeter's clock must not */
 	int64_t t = rx_ns > s->d_clock ? rx_ns : s->d_clock;
+	/* stamped with its frame's index (a part of a frame overrun by a
+	 * newer one is then a measurement of its own frame) */
+	rt_retargeter_set_frame_index(&s->rt, (int64_t)seq);
 	if (rt_retarget_dist_update(&s->rt, s->d_buf, n, t, err)) {
 		s->drops[RD_DROP_DIST_REFUSED]++;
 		rd_log_rl(&d->rl_stream, RD_LOG_WARNING,
@@ -735,6 +738,9 @@ static void solve(rd_daemon *d, rd_stream *s)
 		 * device without a rate: learned from the receive times) */
 		rt_retargeter_set_frame_time(&s->rt,
 					     s->frame_time > 0 ? s->frame_time : s->rate_frame_time, NULL);
+		/* frames not solved since the last solve (lost, overrun) are
+		 * steps of the temporal model without a measurement */
+		rt_retargeter_set_frame_index(&s->rt, (int64_t)s->p_seq);
 		rc = rt_retarget_dist_solve(&s->rt, s->p_rx_ns, s->tgt_frame, &st);
 	} else {
 		positions_in(s);

@@ -575,6 +575,101 @@ static void test_body_frame(void **state)
 	rt_bvh_free(&b);
 }
 
+
+/* Frames a daemon does not solve: the same noiseless measurements of CMU
+ * 13_29 at 120 Hz solved every frame (as the offline tool does), and
+ * with frames lost (4%), replaced by the next one before their solve
+ * (an overrun, 16%) and half their pairs missing (10%: held), the frame
+ * indices given. The solved frames' poses must be the clean ones up to
+ * the motion the missing measurements carry; the temporal model stepping
+ * once a solve instead (no indices) is measured beside it. Indices given
+ * with no frame skipped change nothing. */
+static double skipped_run(const rt_bvh *b, const rt_rig *rig, const rt_suit *suit, int faults,
+			  int indices, double (*ref)[RT_MAX_JOINTS][3], int *nsolved)
+{
+	rt_err err;
+	rt_retargeter r;
+	rt_retarget_opts o;
+	rt_retarget_opts_default(&o);
+	o.budget_ms = 0;
+	assert_int_equal(rt_retargeter_init(&r, rig, &o, &err), 0);
+	assert_int_equal(rt_retargeter_set_frame_time(&r, b->frame_time, &err), 0);
+	double *out = calloc((size_t)rig->tgt.nchannels, sizeof(double));
+	double pos[RT_MAX_JOINTS][3], cur[RT_MAX_JOINTS][3];
+	rt_dist_meas m[RT_SUIT_MAX_MEAS];
+	rt_suit_rng g, fr;
+	rt_suit_rng_seed(&g, 7);
+	rt_suit_rng_seed(&fr, 99);
+	double sum = 0;
+	int ns = 0;
+	const int nj = rig->tgt.njoints;
+	for (int f = 0; f < b->nframes; f++) {
+		rt_skel_fk(&b->skel, b->motion + (size_t)f * b->skel.nchannels, pos, NULL, NULL);
+		int n = rt_suit_measure(suit, (const double(*)[3])pos, 0, 0, &g, m, RT_SUIT_MAX_MEAS);
+		double u = rt_suit_rng_uniform(&fr);
+		int lost = faults && f > 2 && u < 0.04, overrun = faults && f > 2 && !lost && u < 0.20,
+		    half = faults && f > 2 && u >= 0.20 && u < 0.30;
+		if (lost)
+			continue;
+		if (indices)
+			rt_retargeter_set_frame_index(&r, 1000 + f);
+		assert_int_equal(
+		    rt_retarget_dist_update(&r, m, half ? n / 2 : n, (int64_t)f * 8333333, &err), 0);
+		if (overrun && f + 1 < b->nframes)
+			continue;
+		rt_frame_stats st;
+		assert_int_equal(rt_retarget_dist_solve(&r, (int64_t)f * 8333333, out, &st), 0);
+		rt_skel_fk(&rig->tgt, out, cur, NULL, NULL);
+		if (!faults && !indices) {
+			memcpy(ref[f], cur, sizeof cur);
+			continue;
+		}
+		double e = 0;
+		for (int j = 0; j < nj; j++) {
+			double d[3];
+			rt_v3sub(d, cur[j], ref[f][j]);
+			e += rt_v3norm(d) / nj;
+		}
+		sum += e;
+		ns++;
+	}
+	free(out);
+	rt_retargeter_free(&r);
+	*nsolved = ns;
+	return ns ? sum / ns * CMU_M : 0;
+}
+
+static void test_skipped_frames(void **state)
+{
+	(void)state;
+	rt_bvh b;
+	rt_err err;
+	load(RT_TEST_DATA "/cmu-mb_13_29-short.bvh", &b);
+	rt_rig rig;
+	rig_scaled(&b, "*ForeArm=1.35", &rig);
+	rt_suit suit;
+	assert_int_equal(rt_suit_layout(&suit, &b.skel, "default", &err), 0);
+	double (*ref)[RT_MAX_JOINTS][3] = calloc((size_t)b.nframes, sizeof *ref);
+	int n0, n1, n2, n3;
+	skipped_run(&b, &rig, &suit, 0, 0, ref, &n0);
+	double same = skipped_run(&b, &rig, &suit, 0, 1, ref, &n1);
+	double with = skipped_run(&b, &rig, &suit, 1, 1, ref, &n2);
+	double without = skipped_run(&b, &rig, &suit, 1, 0, ref, &n3);
+	print_message("skipped frames: indices, none skipped %.4f mm over %d frames; frames lost, "
+		      "overrun, half measured: %.2f mm over %d frames (without the indices %.2f mm)\n",
+		      1e3 * same, n1, 1e3 * with, n2, 1e3 * without);
+	assert_int_equal(n1, b.nframes);
+	assert_true(n2 > b.nframes * 7 / 10 && n2 < b.nframes * 9 / 10);
+	assert_true(same == 0);
+	/* measured 3.42 mm (4.42 without the indices: the filters one step a
+	 * solve) */
+	assert_true(with <= 4.0e-3);
+	assert_true(with < 0.9 * without);
+	free(ref);
+	rt_rig_free(&rig);
+	rt_bvh_free(&b);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -584,7 +679,7 @@ int main(void)
 		cmocka_unit_test(test_quality_cmu),	cmocka_unit_test(test_quality_slash),
 		cmocka_unit_test(test_quality_walk),	cmocka_unit_test(test_quality_kick),
 		cmocka_unit_test(test_body_frame),	cmocka_unit_test(test_track),
-		cmocka_unit_test(test_uwb),
+		cmocka_unit_test(test_uwb), cmocka_unit_test(test_skipped_frames),
 	};
 	return cmocka_run_group_tests(tests, NULL, NULL);
 }

@@ -431,12 +431,17 @@ static int suitref(const char *src, double mpu, const char *scale, double noise_
 			m[i].conf = as_float(m[i].conf);
 		}
 		int64_t t = t0 + (int64_t)(fr * b.frame_time * 1e9);
+		/* as the daemon: every frame's measurements and its solve are
+		 * stamped with the frame's index (frames not solved are steps
+		 * of the temporal model without a measurement) */
+		rt_retargeter_set_frame_index(&r, fr);
 		if (rt_retarget_dist_update(&r, m, n, t, &err)) {
 			fprintf(stderr, "suitref: frame %d: %s\n", fr, err.msg);
 			return 1;
 		}
 		if (solved && (fr >= PC_FRAMES || !sv.have[fr]))
 			continue;
+		rt_retargeter_set_frame_index(&r, fr);
 		if (rt_retarget_dist_solve(&r, t, tf, NULL)) {
 			fprintf(stderr, "suitref: frame %d: the solve failed\n", fr);
 			return 1;

@@ -19,11 +19,9 @@
 #   cold solve is sensitive to everything), after a rigid fit without
 #   anchors, as they are with anchors (placed in the room). Measured: the
 #   same to the printed precision (0.00 mm). What may differ on a loaded
-#   machine: receive times stand for frame times (a pair's value is held
-#   hold_ms, 100 ms by default: a stall that long would drop it in the
-#   daemon only, so the daemons here hold it 10 s), and a daemon
-#   more than a frame late may take in a part of the next frame before it
-#   solves one. A unit error (CMU vs cm: x5.6), a node id off by one or
+#   machine: a daemon more than a frame late may take in a part of the
+#   next frame before it solves one. A unit error (CMU vs cm: x5.6), a
+#   node id off by one or
 #   anchors in the wrong axes give tens of centimetres; the same with the
 #   UWB-like noise model (--noise-model uwb, with and without anchors:
 #   measured 0.00 mm too, the hold counted in frames of the announced
@@ -78,12 +76,10 @@ done
 # that can be more than the default stream_timeout_ms (10 s) after the
 # first stream's last frame, which would retire it with its counters, so
 # the daemons here keep a silent stream for a day (retirement is
-# test_faults_wire's). And a pair missing from a frame keeps its value
-# 10 s of receive time (hold_ms, the longest allowed; default 100 ms), so
-# that a daemon stalled that long does not drop a pair that suitref (frame
-# times) holds: what is compared is the daemon against the core, not the
-# hold (the core's tests have that).
-daemon_conf=$(printf '[daemon]\nstream_timeout_ms = 86400000\nhold_ms = 10000\n')
+# test_faults_wire's). The hold (hold_ms, 100 ms) counts frames by their
+# sequence numbers, in the daemon as in suitref, so a stalled daemon holds
+# a pair exactly as the core does.
+daemon_conf=$(printf '[daemon]\nstream_timeout_ms = 86400000\n')
 start_daemon --scale "$scale" --budget-ms 1000
 # (each subscriber is in before its sender starts, and waits 5 s for a pose:
 # a sender that starts slowly or a daemon stalled for a second must not end

@@ -22,22 +22,16 @@ rt_fuzz(fuzz_client fuzz_client.c)
 target_include_directories(fuzz_client PRIVATE ${PROJECT_SOURCE_DIR}/clients)
 target_link_libraries(fuzz_client PRIVATE rtwire retarget)
 
-# The config reader through rd_config_build. Its sources are found wherever
-# they live under daemon/ (they are being moved into a subfolder).
-file(GLOB_RECURSE RD_CFG_SOURCES CONFIGURE_DEPENDS
-  ${PROJECT_SOURCE_DIR}/daemon/rd_config.c ${PROJECT_SOURCE_DIR}/daemon/rd_devcfg.c
-  ${PROJECT_SOURCE_DIR}/daemon/rd_log.c)
-file(GLOB_RECURSE RD_CFG_HEADERS CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/daemon/rd_*.h)
-set(RD_CFG_INCLUDES)
-foreach(h ${RD_CFG_HEADERS})
-  get_filename_component(d ${h} DIRECTORY)
-  list(APPEND RD_CFG_INCLUDES ${d})
-endforeach()
-list(REMOVE_DUPLICATES RD_CFG_INCLUDES)
-pkg_check_modules(INIH REQUIRED IMPORTED_TARGET inih)
+# The config reader through rd_config_build: daemon/config/ (our INI
+# reader, the settings table, the value parsers) and the log.
+set(RD_CFG_SOURCES
+  ${PROJECT_SOURCE_DIR}/daemon/config/rd_config.c ${PROJECT_SOURCE_DIR}/daemon/config/rd_devcfg.c
+  ${PROJECT_SOURCE_DIR}/daemon/config/rd_ini.c ${PROJECT_SOURCE_DIR}/daemon/config/rd_parse.c
+  ${PROJECT_SOURCE_DIR}/daemon/config/rd_settings.c ${PROJECT_SOURCE_DIR}/daemon/base/rd_log.c)
 rt_fuzz(fuzz_config fuzz_config.c ${RD_CFG_SOURCES})
-target_include_directories(fuzz_config PRIVATE ${RD_CFG_INCLUDES})
-target_link_libraries(fuzz_config PRIVATE retarget rtwire PkgConfig::INIH)
+target_include_directories(fuzz_config PRIVATE ${PROJECT_SOURCE_DIR}/daemon/config
+  ${PROJECT_SOURCE_DIR}/daemon/base)
+target_link_libraries(fuzz_config PRIVATE retarget rtwire)
 
 # The seed writer (real data -> datagrams, HID reports): a plain program.
 add_executable(fuzz_seeds fuzz_seeds.c)
